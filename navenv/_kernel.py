@@ -1,0 +1,707 @@
+"""The one implementation of the dynamics: a batched RK4 integrator with event location.
+
+Everything here works on plain arrays with the batch axis (environment copies) innermost, so the
+inner loops over copies vectorise. The module is loaded twice (see ``navenv._build``): compiled by
+numba (``cache=True``, no fastmath, so no reassociation and no fused multiply-add) and as plain
+Python, which is the same source and runs only when a user-supplied Python callable has to be
+called from inside the integration. Do not import this module directly; use ``navenv._build``.
+
+Layout (rows x copies), N agents with n states, m outputs/inputs, p controller states, E links:
+
+``X``: continuous state, blocks stacked as rows ``[x_id | z_id | x_s | z_s | xhat | zeta | eta | x]``
+    (ideal model, navigator, DOB predictor and filter states, real plant), each ``N * dim`` rows,
+    agent-major inside a block.
+``H``: discrete state ``[own (N m) | agg (N m) | tlast (N) | held (E m)]``: the value each agent
+    sent last, the weighted sum of held neighbour values per receiver, the last broadcast time,
+    and the value held on each directed link.
+``Q``: per-copy parameters (trigger thresholds, uncertainty draws).
+"""
+
+import math
+
+import numpy as np
+
+_PURE = globals().get("_PURE_PYTHON", False)
+
+if _PURE:
+
+    def jit(**_kw):
+        return lambda f: f
+
+    prange = range
+
+else:
+    import numba
+    from numba import prange
+
+    def jit(**kw):
+        return numba.njit(cache=True, **kw)
+
+
+# Trigger kinds (navenv.triggers maps its classes onto these).
+TRIG_NONE = 0
+TRIG_PERIODIC = 1
+TRIG_EVENT = 2
+TRIG_DECAYING = 3
+TRIG_STATE = 4
+TRIG_CENTRAL = 5
+
+# Uncertainty term codes (navenv.uncertainty maps its classes onto these).
+UNC_BIAS = 0
+UNC_SINE = 1
+UNC_LINEAR = 2
+UNC_COUPLING = 3
+UNC_PAPER_I = 4
+UNC_PAPER_II = 5
+
+ACT_IDENTITY = 0
+ACT_SQUARE = 1
+ACT_TANH = 2
+ACT_SIN = 3
+
+# Status codes per copy.
+ST_RUNNING = 0
+ST_DIVERGED = 1
+
+# Event location: stop when the bracket is below EVENT_TOL_REL * h or the trigger function at
+# the right end of the bracket is within EVENT_FTOL of zero.
+EVENT_TOL_REL = 1e-10
+EVENT_FTOL = 1e-13
+EVENT_MAXIT = 80
+# Time-based triggers fire within this fraction of a substep of their due time, so that a period
+# that is a multiple of the substep fires on the grid despite rounding of t = k * dt.
+TIME_TOL_REL = 1e-9
+
+
+@jit()
+def local_offsets(n, m, p):
+    """Offsets inside one agent's block: x_id, z_id, x_s, z_s, xhat, zeta, eta, x, size d."""
+    o_xid = 0
+    o_zid = o_xid + n
+    o_xs = o_zid + p
+    o_zs = o_xs + n
+    o_xh = o_zs + p
+    o_ze = o_xh + n
+    o_et = o_ze + n
+    o_x = o_et + m
+    d = o_x + n
+    return o_xid, o_zid, o_xs, o_zs, o_xh, o_ze, o_et, o_x, d
+
+
+@jit()
+def held_offsets(N, m, d):
+    """Rows of H: own (N m), agg (N m), tlast (N), cvec (N d), held (E m)."""
+    o_own = 0
+    o_agg = N * m
+    o_tl = 2 * N * m
+    o_cv = o_tl + N
+    o_held = o_cv + N * d
+    return o_own, o_agg, o_tl, o_cv, o_held
+
+
+@jit()
+def _outputs(X, Cm, i, d, o, m, n, W, ow, b0, b1):
+    # W[ow + c, b] = sum_k C[i, c, k] X[i d + o + k, b]
+    for c in range(m):
+        for b in range(b0, b1):
+            W[ow + c, b] = 0.0
+        for k in range(n):
+            a = Cm[i, c, k]
+            if a != 0.0:
+                r = i * d + o + k
+                for b in range(b0, b1):
+                    W[ow + c, b] += a * X[r, b]
+
+
+@jit()
+def _activation(act, v):
+    if act == ACT_IDENTITY:
+        return v
+    if act == ACT_SQUARE:
+        return v * v
+    if act == ACT_TANH:
+        return math.tanh(v)
+    return math.sin(v)
+
+
+@jit()
+def _signed_pow(v, e):
+    if v > 0.0:
+        return v**e
+    if v < 0.0:
+        return -((-v) ** e)
+    return 0.0
+
+
+@jit()
+def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, b1, callback):
+    """D[oD + i n + r, b] = Delta_i(t_b, y_b)_r for the real outputs Y (rows i m + c)."""
+    N, n, m = dims[0], dims[1], dims[2]
+    for r in range(N * n):
+        for b in range(b0, b1):
+            D[oD + r, b] = 0.0
+    for k in range(terms.shape[0]):
+        code = terms[k, 0]
+        qo = terms[k, 1]
+        if code == UNC_BIAS:
+            for r in range(N * n):
+                for b in range(b0, b1):
+                    D[oD + r, b] += Q[qo + r, b]
+        elif code == UNC_SINE:
+            for r in range(N * n):
+                for b in range(b0, b1):
+                    amp = Q[qo + 3 * r, b]
+                    D[oD + r, b] += amp * math.sin(Q[qo + 3 * r + 1, b] * ts[b] + Q[qo + 3 * r + 2, b])
+        elif code == UNC_LINEAR:
+            for i in range(N):
+                for r in range(n):
+                    for c in range(m):
+                        for b in range(b0, b1):
+                            D[oD + i * n + r, b] += Q[qo + (i * n + r) * m + c, b] * Y[i * m + c, b]
+        elif code == UNC_COUPLING:
+            act = terms[k, 2]
+            relative = terms[k, 3]
+            for i in range(N):
+                for e in range(indptr[i], indptr[i + 1]):
+                    j = src[e]
+                    we = w[e]
+                    for c in range(m):
+                        for b in range(b0, b1):
+                            v = Y[j * m + c, b]
+                            if relative:
+                                v = v - Y[i * m + c, b]
+                            a = we * _activation(act, v)
+                            for r in range(n):
+                                D[oD + i * n + r, b] += Q[qo + (i * n + r) * m + c, b] * a
+        elif code == UNC_PAPER_I:
+            for b in range(b0, b1):
+                x1 = Y[0, b]
+                x2 = Y[1, b]
+                x3 = Y[2, b]
+                x4 = Y[3, b]
+                t = ts[b]
+                D[oD + 0, b] += math.sin(t) * x1 * x1 + 0.1 * math.exp(0.2 * x2) - x3
+                D[oD + 1, b] += math.cos(30.0 * t) * x1 + x2 - _signed_pow(x4, 0.3)
+                D[oD + 2, b] += x2 * x2 + x3 * x3 + x4
+                D[oD + 3, b] += 0.2 - 3.0 * x3 + x4
+        elif code == UNC_PAPER_II:
+            for b in range(b0, b1):
+                x1 = Y[0, b]
+                x2 = Y[1, b]
+                x3 = Y[2, b]
+                x4 = Y[3, b]
+                D[oD + 0, b] += x1 * x1 - x2
+                D[oD + 1, b] += x2 + x3 * x3 - x4 * x4 * x4
+                D[oD + 2, b] += x2 * x2 + x3 * x3 + x4 * x4
+                D[oD + 3, b] += x3 + x4
+    if callback is not None:
+        # Pure-Python build only (numba prunes this branch when callback is None).
+        for b in range(b0, b1):
+            y = np.empty((N, m))
+            for i in range(N):
+                for c in range(m):
+                    y[i, c] = Y[i * m + c, b]
+            extra = callback(ts[b], y, b)
+            for i in range(N):
+                for r in range(n):
+                    D[oD + i * n + r, b] += extra[i, r]
+
+
+@jit()
+def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, b1, callback):
+    """dX = F(t, X) for copies b0..b1, with the held broadcasts H constant.
+
+    Per agent, ``ds_i = M_i s_i + P_i a_i + c_i + E Delta_i``: a sparse linear part (the ideal
+    model, navigator, DOB and plant equations, built once by ``navenv.dynamics``), the ideal
+    model's neighbour sum ``a_i = sum_j a_ij y_id_j``, a constant from the held broadcasts
+    (updated at each broadcast) and the uncertainty on the plant rows.
+    """
+    nz_ptr, nz_row, nz_col, nz_val = net[0], net[1], net[2], net[3]
+    p_ptr, p_row, p_col, p_val = net[4], net[5], net[6], net[7]
+    Cm, indptr, src, w = net[8], net[9], net[10], net[11]
+    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
+    lo = local_offsets(n, m, p)
+    o_xid, o_x = lo[0], lo[7]
+    o_cv = held_offsets(N, m, d)[3]
+    w_yid = 0
+    w_y = N * m
+    w_aid = 2 * N * m
+    w_D = 3 * N * m
+    for i in range(N):
+        _outputs(X, Cm, i, d, o_xid, m, n, W, w_yid + i * m, b0, b1)
+        _outputs(X, Cm, i, d, o_x, m, n, W, w_y + i * m, b0, b1)
+    # Ideal model: perfect communication, neighbours' current outputs, fixed link order.
+    for i in range(N):
+        for c in range(m):
+            for b in range(b0, b1):
+                W[w_aid + i * m + c, b] = 0.0
+        for e in range(indptr[i], indptr[i + 1]):
+            j = src[e]
+            we = w[e]
+            for c in range(m):
+                for b in range(b0, b1):
+                    W[w_aid + i * m + c, b] += we * W[w_yid + j * m + c, b]
+    uncertainty(ts, W[w_y:w_y + N * m], W, w_D, Q, terms, dims, indptr, src, w, b0, b1, callback)
+    for i in range(N):
+        base = i * d
+        for r in range(d):
+            for b in range(b0, b1):
+                dX[base + r, b] = H[o_cv + base + r, b]
+        for q in range(nz_ptr[i], nz_ptr[i + 1]):
+            a = nz_val[q]
+            rr = base + nz_row[q]
+            cc = base + nz_col[q]
+            for b in range(b0, b1):
+                dX[rr, b] += a * X[cc, b]
+        for q in range(p_ptr[i], p_ptr[i + 1]):
+            a = p_val[q]
+            rr = base + p_row[q]
+            cc = w_aid + i * m + p_col[q]
+            for b in range(b0, b1):
+                dX[rr, b] += a * W[cc, b]
+        for r in range(n):
+            for b in range(b0, b1):
+                dX[base + o_x + r, b] += W[w_D + i * n + r, b]
+
+
+@jit()
+def workspace_rows(N, n, m):
+    """Rows of the workspace ``W`` that ``rhs`` needs."""
+    return 3 * N * m + N * n
+
+
+@jit()
+def rk4(t0, h, X, Xout, K, Xs, ts, H, Q, W, net, dims, terms, b0, b1, callback):
+    """Xout = one classical RK4 step of size h from X at times t0 (per copy)."""
+    S = X.shape[0]
+    for b in range(b0, b1):
+        ts[b] = t0[b]
+    rhs(ts, X, K[0], H, Q, W, net, dims, terms, b0, b1, callback)
+    for s in range(1, 4):
+        c = 0.5 * h if s < 3 else h
+        k = K[s - 1]
+        for r in range(S):
+            for b in range(b0, b1):
+                Xs[r, b] = X[r, b] + c * k[r, b]
+        for b in range(b0, b1):
+            ts[b] = t0[b] + c
+        rhs(ts, Xs, K[s], H, Q, W, net, dims, terms, b0, b1, callback)
+    h6 = h / 6.0
+    k1, k2, k3, k4 = K[0], K[1], K[2], K[3]
+    for r in range(S):
+        for b in range(b0, b1):
+            Xout[r, b] = X[r, b] + h6 * (k1[r, b] + 2.0 * k2[r, b] + 2.0 * k3[r, b] + k4[r, b])
+
+
+@jit()
+def _ys(X, Cm, i, c, d, o_xs, n, b):
+    # Navigator output component c of agent i, copy b.
+    y = 0.0
+    for k in range(n):
+        y += Cm[i, c, k] * X[i * d + o_xs + k, b]
+    return y
+
+
+@jit()
+def _gap(X, H, Cm, i, b, n, m, d, o_xs):
+    # ||y_s,i - own_i||_inf for copy b.
+    g = 0.0
+    for c in range(m):
+        v = abs(_ys(X, Cm, i, c, d, o_xs, n, b) - H[i * m + c, b])
+        if v > g:
+            g = v
+    return g
+
+
+@jit()
+def trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi):
+    """phi[i] = trigger function of agent i for copy b at time t; an agent fires when >= 0."""
+    Cm, indptr, src, w = net[8], net[9], net[10], net[11]
+    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
+    o_xs = local_offsets(n, m, p)[2]
+    o_own, o_agg, o_tl = held_offsets(N, m, d)[:3]
+    kind = trig[0]
+    qo = trig[1]
+    if kind == TRIG_NONE:
+        for i in range(N):
+            phi[i] = -1.0
+    elif kind == TRIG_PERIODIC:
+        for i in range(N):
+            phi[i] = t - (H[o_tl + i, b] + Q[qo + i, b]) + TIME_TOL_REL * dt
+    elif kind == TRIG_EVENT:
+        for i in range(N):
+            phi[i] = _gap(X, H, Cm, i, b, n, m, d, o_xs) - Q[qo + i, b]
+    elif kind == TRIG_DECAYING:
+        for i in range(N):
+            c0 = Q[qo + 3 * i, b]
+            c1 = Q[qo + 3 * i + 1, b]
+            al = Q[qo + 3 * i + 2, b]
+            phi[i] = _gap(X, H, Cm, i, b, n, m, d, o_xs) - (c0 + c1 * math.exp(-al * t))
+    elif kind == TRIG_STATE:
+        for i in range(N):
+            # ||(Lap yhat)_i||_inf = ||d_i yhat_i - sum_j a_ij yhat_j||_inf, from held values.
+            deg = 0.0
+            for e in range(indptr[i], indptr[i + 1]):
+                deg += w[e]
+            lv = 0.0
+            for c in range(m):
+                v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
+                if v > lv:
+                    lv = v
+            thr = Q[qo + 2 * i, b] + Q[qo + 2 * i + 1, b] * lv
+            phi[i] = _gap(X, H, Cm, i, b, n, m, d, o_xs) - thr
+    else:  # TRIG_CENTRAL: ||yhat - y_s||_2 >= sigma ||Lap y_s||_2 / ||Lap||_2, all agents at once
+        gap2 = 0.0
+        lap2 = 0.0
+        for i in range(N):
+            for c in range(m):
+                yi = _ys(X, Cm, i, c, d, o_xs, n, b)
+                g = yi - H[o_own + i * m + c, b]
+                gap2 += g * g
+                acc = 0.0
+                for e in range(indptr[i], indptr[i + 1]):
+                    acc += w[e] * (yi - _ys(X, Cm, src[e], c, d, o_xs, n, b))
+                lap2 += acc * acc
+        val = -1.0
+        if gap2 > 0.0:
+            val = math.sqrt(gap2) - Q[qo, b] * math.sqrt(lap2) / lapnorm
+        for i in range(N):
+            phi[i] = val
+
+
+@jit()
+def _refresh_constant(i, b, H, net, dims):
+    # c_i = R_i [own_i; agg_i] + k_i: the navigator's and DOB's input from held values.
+    R, kvec = net[14], net[15]
+    N, m, d = dims[0], dims[2], dims[5]
+    o_own, o_agg, _, o_cv, _ = held_offsets(N, m, d)
+    for r in range(d):
+        v = kvec[i, r]
+        for c in range(m):
+            v += R[i, r, c] * H[o_own + i * m + c, b]
+        for c in range(m):
+            v += R[i, r, m + c] * H[o_agg + i * m + c, b]
+        H[o_cv + i * d + r, b] = v
+
+
+@jit()
+def broadcast(i, b, t, X, H, net, dims):
+    """Agent i of copy b sends its navigator output at time t (ideal channel)."""
+    Cm, indptr, w, out_ptr, out_link = net[8], net[9], net[11], net[12], net[13]
+    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
+    o_xs = local_offsets(n, m, p)[2]
+    o_own, o_agg, o_tl, _, o_held = held_offsets(N, m, d)
+    for c in range(m):
+        y = _ys(X, Cm, i, c, d, o_xs, n, b)
+        H[o_own + i * m + c, b] = y
+        for q in range(out_ptr[i], out_ptr[i + 1]):
+            H[o_held + out_link[q] * m + c, b] = y
+    H[o_tl + i, b] = t
+    _refresh_constant(i, b, H, net, dims)
+    # Receivers re-sum their held values in link order, so the sum never depends on history.
+    for q in range(out_ptr[i], out_ptr[i + 1]):
+        rcv = _receiver(indptr, out_link[q], N)
+        for c in range(m):
+            s = 0.0
+            for f in range(indptr[rcv], indptr[rcv + 1]):
+                s += w[f] * H[o_held + f * m + c, b]
+            H[o_agg + rcv * m + c, b] = s
+        _refresh_constant(rcv, b, H, net, dims)
+
+
+@jit()
+def _receiver(indptr, e, N):
+    # Links are sorted by receiver: binary search for the row that holds link e.
+    lo = 0
+    hi = N
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if indptr[mid] <= e:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@jit()
+def _errors(X, b, dims, Cm, err_agent):
+    # Returns (max_i ||y_s - y_id||_inf, max_i ||y - y_s||_inf); fills per-agent values.
+    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
+    lo = local_offsets(n, m, p)
+    o_xid, o_xs, o_x = lo[0], lo[2], lo[7]
+    e_nav = 0.0
+    e_real = 0.0
+    for i in range(N):
+        a_nav = 0.0
+        a_real = 0.0
+        base = i * d
+        for c in range(m):
+            yid = 0.0
+            ys = 0.0
+            y = 0.0
+            for k in range(n):
+                cc = Cm[i, c, k]
+                yid += cc * X[base + o_xid + k, b]
+                ys += cc * X[base + o_xs + k, b]
+                y += cc * X[base + o_x + k, b]
+            d1 = abs(ys - yid)
+            d2 = abs(y - ys)
+            if d1 > a_nav:
+                a_nav = d1
+            if d2 > a_real:
+                a_real = d2
+        err_agent[i] = a_nav
+        err_agent[N + i] = a_real
+        if a_nav > e_nav:
+            e_nav = a_nav
+        if a_real > e_real:
+            e_real = a_real
+    return e_nav, e_real
+
+
+@jit()
+def _finite_within(X, b, xmax):
+    for r in range(X.shape[0]):
+        v = X[r, b]
+        if not (abs(v) <= xmax):  # also false for NaN
+            return False
+    return True
+
+
+@jit()
+def _record_event(ev, ev_count, t, i, b):
+    if ev.shape[0] == 0:
+        return
+    k = ev_count[0]
+    if k < ev.shape[0]:
+        ev[k, 0] = t
+        ev[k, 1] = i
+        ev[k, 2] = b
+    ev_count[0] = k + 1
+
+
+@jit()
+def _max_phi(phi, N):
+    g = phi[0]
+    for i in range(1, N):
+        if phi[i] > g:
+            g = phi[i]
+    return g
+
+
+@jit()
+def _fire(phi, t, b, X, H, net, dims, bcount, ev, ev_count):
+    N = dims[0]
+    for i in range(N):
+        if phi[i] >= 0.0:
+            broadcast(i, b, t, X, H, net, dims)
+            bcount[i, b] += 1
+            _record_event(ev, ev_count, t, i, b)
+
+
+@jit()
+def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms, trig, lapnorm,
+                     phi, bcount, ev, ev_count, xmax, callback):
+    """Advance copy b over one substep [t0, t0 + dt], firing every event inside it exactly.
+
+    On entry Xn[:, b] holds the full step from X[:, b] and some phi at its end is >= 0. Returns
+    False when the state diverged (X[:, b] then holds the last finite state)."""
+    N = dims[0]
+    t = t0
+    h = dt
+    for _piece in range(1000000):
+        # Illinois (modified regula falsi) on g(tau) = max_i phi_i(RK4(X, tau)), g(0) < 0.
+        trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi)
+        ga = _max_phi(phi, N)
+        a = 0.0
+        c = h
+        trigger_phi(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
+        gc = _max_phi(phi, N)
+        side = 0
+        tol = EVENT_TOL_REL * dt
+        for _it in range(EVENT_MAXIT):
+            if c - a <= tol or gc <= EVENT_FTOL:
+                break
+            s = a - ga * (c - a) / (gc - ga)
+            if not (s > a and s < c):
+                s = 0.5 * (a + c)
+            tb[b] = t
+            rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, b + 1, callback)
+            trigger_phi(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
+            gs = _max_phi(phi, N)
+            if gs >= 0.0:
+                c = s
+                gc = gs
+                if side == 1:
+                    ga *= 0.5
+                side = 1
+            else:
+                a = s
+                ga = gs
+                if side == -1:
+                    gc *= 0.5
+                side = -1
+        # Step exactly to the event instant t + c and fire every agent whose phi >= 0 there.
+        tb[b] = t
+        rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, b + 1, callback)
+        if not _finite_within(Xn, b, xmax):
+            return False
+        for r in range(X.shape[0]):
+            X[r, b] = Xn[r, b]
+        t = t + c
+        trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi)
+        if _max_phi(phi, N) < 0.0:
+            # Rounding put the located instant a hair before the crossing: fire the closest.
+            best = _max_phi(phi, N)
+            for i in range(N):
+                if phi[i] == best:
+                    phi[i] = 0.0
+        _fire(phi, t, b, X, H, net, dims, bcount, ev, ev_count)
+        h = (t0 + dt) - t
+        if h <= tol:
+            return True
+        tb[b] = t
+        rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, b + 1, callback)
+        if not _finite_within(Xn, b, xmax):
+            return False
+        trigger_phi(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
+        if _max_phi(phi, N) < 0.0:
+            for r in range(X.shape[0]):
+                X[r, b] = Xn[r, b]
+            return True
+    return True
+
+
+@jit()
+def advance_chunk(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                  lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts, tb,
+                  callback):
+    """Advance copies b0..b1 by nsub substeps of dt (see ``advance``)."""
+    N = dims[0]
+    S = X.shape[0]
+    kind = trig[0]
+    sample_every = trig[2]
+    continuous = kind != TRIG_NONE and sample_every == 0
+    Cm = net[8]
+    phi = np.empty(N)
+    err_agent = np.empty(2 * N)
+    # Broadcasts requested at the start of the call (t = 0, or the env's broadcast actions).
+    for b in range(b0, b1):
+        if status[b] != ST_RUNNING:
+            continue
+        t = kstep[b] * dt
+        for i in range(N):
+            if force[i, b]:
+                broadcast(i, b, t, X, H, net, dims)
+                bcount[i, b] += 1
+                _record_event(ev, ev_count, t, i, b)
+    record = rec.shape[0] > 0
+    if record:
+        for r in range(S):
+            for b in range(b0, b1):
+                rec[0, r, b] = X[r, b]
+    # e at the start of the call, for the trapezoid rule.
+    for b in range(b0, b1):
+        e_nav, e_real = _errors(X, b, dims, Cm, err_agent)
+        acc[4, b] = e_nav
+        acc[5, b] = e_real
+        for i in range(2 * N):
+            acc_agent[2 * N + i, b] = err_agent[i]
+    for k in range(nsub):
+        for b in range(b0, b1):
+            tb[b] = kstep[b] * dt
+        rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, b1, callback)
+        for b in range(b0, b1):
+            if status[b] != ST_RUNNING:
+                continue
+            t0 = kstep[b] * dt
+            ok = _finite_within(Xn, b, xmax)
+            if ok and continuous:
+                trigger_phi(t0 + dt, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
+                if _max_phi(phi, N) >= 0.0:
+                    ok = _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
+                                          terms, trig, lapnorm, phi, bcount, ev, ev_count, xmax,
+                                          callback)
+                else:
+                    for r in range(S):
+                        X[r, b] = Xn[r, b]
+            elif ok:
+                for r in range(S):
+                    X[r, b] = Xn[r, b]
+            if not ok:
+                status[b] = ST_DIVERGED
+                continue
+            kstep[b] += 1
+            t1 = kstep[b] * dt
+            if kind != TRIG_NONE and sample_every > 0 and kstep[b] % sample_every == 0:
+                trigger_phi(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, phi)
+                _fire(phi, t1, b, X, H, net, dims, bcount, ev, ev_count)
+            e_nav, e_real = _errors(X, b, dims, Cm, err_agent)
+            acc[0, b] += 0.5 * dt * (acc[4, b] + e_nav)
+            acc[1, b] += 0.5 * dt * (acc[5, b] + e_real)
+            acc[4, b] = e_nav
+            acc[5, b] = e_real
+            if e_nav > acc[2, b]:
+                acc[2, b] = e_nav
+            if e_real > acc[3, b]:
+                acc[3, b] = e_real
+            for i in range(2 * N):
+                acc_agent[i, b] += 0.5 * dt * (acc_agent[2 * N + i, b] + err_agent[i])
+                acc_agent[2 * N + i, b] = err_agent[i]
+        if record:
+            for r in range(S):
+                for b in range(b0, b1):
+                    rec[k + 1, r, b] = X[r, b]
+
+
+@jit()
+def _scratch(N, n, m, p, B):
+    S = N * local_offsets(n, m, p)[8]
+    Xn = np.empty((S, B))
+    K = np.empty((4, S, B))
+    Xs = np.empty((S, B))
+    W = np.empty((workspace_rows(N, n, m), B))
+    ts = np.empty(B)
+    tb = np.empty(B)
+    return Xn, K, Xs, W, ts, tb
+
+
+@jit()
+def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
+            bcount, acc, acc_agent, rec, ev, ev_count, callback):
+    """Advance every copy by nsub substeps of dt, firing the trigger's events exactly.
+
+    ``force[i, b]`` makes agent i of copy b broadcast at the start. ``bcount`` (N, B) counts
+    broadcasts, ``acc`` (6, B) accumulates [integral of e_nav, integral of e_real, max e_nav,
+    max e_real, last e_nav, last e_real] (trapezoid on the substep grid), ``acc_agent`` (4N, B) the
+    per-agent integrals and last values; ``rec`` (nsub + 1, S, B) records X when it has rows and
+    ``ev`` (cap, 3) records (t, agent, copy) of each broadcast when it has rows (``ev_count[0]``
+    counts them all, so ``ev_count[0] > cap`` means the buffer was too small). Copies whose
+    state leaves |x| <= xmax or turns non-finite stop with status ST_DIVERGED, keeping their last
+    finite state.
+    """
+    N, n, m, p = dims[0], dims[1], dims[2], dims[3]
+    B = X.shape[1]
+    Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
+    advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm,
+                  xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts, tb, callback)
+
+
+@jit(parallel=True)
+def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count):
+    """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
+
+    Copies are independent, so every copy gets exactly the numbers of a serial run. Event
+    recording is not supported here (pass ``ev`` with zero rows)."""
+    N, n, m, p = dims[0], dims[1], dims[2], dims[3]
+    B = X.shape[1]
+    Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
+    size = (B + nchunks - 1) // nchunks
+    for c in prange(nchunks):
+        b0 = c * size
+        b1 = min(B, b0 + size)
+        if b0 < b1:
+            advance_chunk(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                          lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W,
+                          ts, tb, None)

@@ -1,0 +1,244 @@
+"""``Network``: agent models, graph, control algorithm, uncertainty and DOB filter, as data.
+
+A network is frozen and validated once. It knows nothing of reinforcement learning; the
+simulator and the environment read the arrays it packs for the integrator (``packed``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from navenv.algorithms import Algorithm, AlgorithmMatrices, Consensus
+from navenv.dynamics import AgentMatrices, agent_matrices, local_layout
+from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
+from navenv.graph import Graph, make_graph
+from navenv.model import AgentModel
+from navenv.uncertainty import Uncertainty, make_uncertainty
+
+__all__ = ["Network", "Packed"]
+
+
+@dataclass(frozen=True)
+class Packed:
+    """What the integrator needs: a tuple of arrays, the dimensions and the term table."""
+
+    net: tuple
+    dims: np.ndarray  # (N, n, m, p, E, d)
+    terms: np.ndarray  # (terms, 4): code, row offset in Q, activation, relative
+    n_unc_params: int
+    lapnorm: float
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """A networked system of MODEL.md: one :class:`AgentModel` per agent on a graph.
+
+    Parameters
+    ----------
+    models : AgentModel or sequence of AgentModel
+        One per agent (a single model is used for every agent). All agents must have the same
+        ``n`` and ``m``; their matrices may differ.
+    graph : Graph or spec accepted by :func:`navenv.graph.make_graph`
+        Communication graph (and the neighbourhoods of coupling uncertainties).
+    algorithm : Algorithm
+        Control algorithm ``(f, g, h)``; default own-broadcast consensus.
+    uncertainty : Uncertainty, name or callable
+        ``Delta(t, y)`` of the real plant; default none.
+    omega : float or sequence
+        DOB filter bandwidth ``F(s) = omega / (s + omega)``, per agent or common.
+    num_agents : int, optional
+        Needed when ``graph`` is a name and ``models`` a single model.
+    name : str
+        Label used in reprs and plots.
+    """
+
+    models: tuple[AgentModel, ...]
+    graph: Graph
+    algorithm: Algorithm = field(default_factory=Consensus)
+    uncertainty: Uncertainty = field(default=None)
+    omega: np.ndarray = 30.0
+    num_agents: int | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        models = self.models
+        if isinstance(models, AgentModel):
+            models = (models,)
+        if not isinstance(models, list | tuple) or not models:
+            raise ArgumentTypeError(
+                f"models: expected an AgentModel or a non-empty sequence of them, got {models!r}"
+            )
+        for k, mdl in enumerate(models):
+            if not isinstance(mdl, AgentModel):
+                raise ArgumentTypeError(f"models[{k}]: expected an AgentModel, got {mdl!r}")
+        N = self.num_agents
+        graph = self.graph
+        if not isinstance(graph, Graph):
+            size = N if N is not None else (len(models) if len(models) > 1 else None)
+            graph = make_graph(graph, size)
+        N = graph.num_nodes
+        if len(models) == 1:
+            models = models * N
+        if len(models) != N:
+            raise ShapeError(
+                f"models: the graph has {N} agents but {len(models)} models were given; "
+                "give one model per agent or a single model for all"
+            )
+        n, m = models[0].n, models[0].m
+        for k, mdl in enumerate(models):
+            if (mdl.n, mdl.m) != (n, m):
+                raise ShapeError(
+                    f"models[{k}]: every agent must have n={n} states and m={m} outputs like "
+                    f"models[0], got n={mdl.n}, m={mdl.m}"
+                )
+        if not isinstance(self.algorithm, Algorithm):
+            raise ArgumentTypeError(
+                f"algorithm: expected a navenv.algorithms.Algorithm, got {self.algorithm!r}"
+            )
+        unc = make_uncertainty(self.uncertainty)
+        unc.check(N, n, m)
+        omega = np.asarray(self.omega, dtype=np.float64)
+        if omega.ndim == 0:
+            omega = np.full(N, float(omega))
+        if omega.shape != (N,):
+            raise ShapeError(f"omega: expected a number or one value per agent ({N},), got {omega.shape}")
+        if not np.all(np.isfinite(omega) & (omega > 0)):
+            raise InvalidArgumentError(
+                f"omega: the DOB filter bandwidth must be positive and finite, got {omega.tolist()}"
+            )
+        omega.flags.writeable = False
+        if self.algorithm.consensus_like and not graph.is_connected():
+            warnings.warn(
+                f"graph: the communication graph {graph!r} is not connected, so consensus is "
+                "only reached within each component",
+                stacklevel=3,
+            )
+        object.__setattr__(self, "models", tuple(models))
+        object.__setattr__(self, "graph", graph)
+        object.__setattr__(self, "uncertainty", unc)
+        object.__setattr__(self, "omega", omega)
+        object.__setattr__(self, "num_agents", N)
+        # Fail now, not at the first step, if the algorithm's matrices do not fit.
+        _ = self.matrices
+
+    # -- dimensions ----------------------------------------------------------------------------
+    @property
+    def N(self) -> int:
+        """Number of agents."""
+        return self.graph.num_nodes
+
+    @property
+    def n(self) -> int:
+        """States per agent."""
+        return self.models[0].n
+
+    @property
+    def m(self) -> int:
+        """Outputs (= inputs) per agent."""
+        return self.models[0].m
+
+    @property
+    def p(self) -> int:
+        """Controller states per agent."""
+        return self.matrices.p
+
+    @cached_property
+    def matrices(self) -> AlgorithmMatrices:
+        """The control algorithm's linear-form matrices for these agents and this graph."""
+        return self.algorithm.matrices(self.models, self.graph).check(self.N, self.n, self.m)
+
+    @property
+    def state_size(self) -> int:
+        """Rows of the integrator's continuous state."""
+        return self.N * self.local_size
+
+    @cached_property
+    def agent_matrices(self) -> AgentMatrices:
+        """Each agent's linear dynamics ``s' = M s + P a + R (own, agg) + k + E Delta``."""
+        return agent_matrices(self.models, self.omega, self.matrices)
+
+    @property
+    def local_size(self) -> int:
+        """Length ``d`` of one agent's stacked state."""
+        return local_layout(self.n, self.m, self.p)["size"].stop
+
+    @cached_property
+    def packed(self) -> Packed:
+        """Arrays for the integrator, built once."""
+        N, n, m = self.N, self.n, self.m
+        am = self.agent_matrices
+
+        def sparse(mat):
+            # Per-agent nonzeros in row-major order: the integrator's fixed summation order.
+            ptr = np.zeros(N + 1, dtype=np.int64)
+            rows, cols, vals = [], [], []
+            for i in range(N):
+                r, c = np.nonzero(mat[i])
+                rows.append(r)
+                cols.append(c)
+                vals.append(mat[i][r, c])
+                ptr[i + 1] = ptr[i] + r.size
+            cat = np.concatenate
+            return ptr, cat(rows).astype(np.int64), cat(cols).astype(np.int64), cat(vals)
+
+        g = self.graph
+        order = np.argsort(g.src, kind="stable")
+        out_ptr = np.zeros(N + 1, dtype=np.int64)
+        np.cumsum(np.bincount(g.src, minlength=N), out=out_ptr[1:])
+        C = np.ascontiguousarray(np.stack([x.C for x in self.models]), dtype=np.float64)
+        net = (
+            *sparse(am.M), *sparse(am.P), C,
+            np.ascontiguousarray(g.indptr, dtype=np.int64),
+            np.ascontiguousarray(g.src, dtype=np.int64),
+            np.ascontiguousarray(g.weight, dtype=np.float64),
+            out_ptr, order.astype(np.int64),
+            np.ascontiguousarray(am.R), np.ascontiguousarray(am.k),
+        )  # fmt: skip
+        terms = self.uncertainty.terms(N, n, m)
+        table = np.zeros((len(terms), 4), dtype=np.int64)
+        row = 0
+        for k, t in enumerate(terms):
+            table[k] = (t.code, row, t.act, t.relative)
+            row += t.size
+        lapnorm = g.laplacian_norm2() if g.num_links else 1.0
+        dims = np.array([N, n, m, self.p, g.num_links, self.local_size], dtype=np.int64)
+        return Packed(net, dims, table, row, float(lapnorm) if lapnorm > 0 else 1.0)
+
+    def sample_uncertainty(self, rng: np.random.Generator) -> np.ndarray:
+        """One episode's uncertainty parameters (rows of Q after the trigger's)."""
+        q = np.asarray(self.uncertainty.sample(rng, self.N, self.n, self.m), dtype=np.float64)
+        if q.shape != (self.packed.n_unc_params,):
+            raise ShapeError(
+                f"uncertainty {self.uncertainty!r} sampled {q.shape[0]} parameters, expected "
+                f"{self.packed.n_unc_params}"
+            )
+        return q
+
+    def lipschitz(self, rho: float) -> float:
+        """``L_Delta`` of the uncertainty on ``||y||_inf <= rho``."""
+        return float(self.uncertainty.lipschitz(rho, self.graph, self.m))
+
+    def __repr__(self) -> str:
+        label = f"{self.name!r}, " if self.name else ""
+        return (
+            f"Network({label}N={self.N}, n={self.n}, m={self.m}, graph={self.graph!r}, "
+            f"algorithm={self.algorithm!r}, uncertainty={self.uncertainty!r}, "
+            f"omega={self.omega[0] if np.all(self.omega == self.omega[0]) else self.omega.tolist()})"
+        )
+
+    def replace(self, **changes) -> Network:
+        """A copy with some fields changed (``models``, ``graph``, ``uncertainty``, ...)."""
+        valid = {"models", "graph", "algorithm", "uncertainty", "omega", "name"}
+        unknown = sorted(set(changes) - valid)
+        if unknown:
+            raise ArgumentTypeError(f"replace: unknown field(s) {unknown}; valid are {sorted(valid)}")
+        kw = {
+            "models": self.models, "graph": self.graph, "algorithm": self.algorithm,
+            "uncertainty": self.uncertainty, "omega": self.omega, "name": self.name,
+        }  # fmt: skip
+        kw.update(changes)
+        return Network(**kw)

@@ -1,0 +1,223 @@
+r"""Broadcast triggers (MODEL.md section 4), decided from navigator signals only.
+
+Each trigger is data for the integrator: a kind and per-agent parameters. The integrator fires
+agent ``i`` when its trigger function :math:`\phi_i \ge 0` and locates the instant inside the
+substep (Illinois regula falsi on the RK4 step size, to ``1e-10 dt`` in time or ``1e-13`` in
+:math:`\phi`), splits the step there, applies the broadcast and continues, so there is no
+O(dt) lag. :func:`sampled` checks a trigger only every ``h`` seconds instead (periodic
+event-triggered control). All agents broadcast at ``t = 0``, and those broadcasts count.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from navenv import _kernel as K
+from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError, StepSizeError
+
+__all__ = [
+    "Centralized",
+    "DecayingEvent",
+    "Event",
+    "Never",
+    "Periodic",
+    "StateEvent",
+    "Trigger",
+    "sampled",
+]
+
+
+def _positive(value, name: str, *, allow_zero: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ArgumentTypeError(f"{name}: expected a number, got {value!r}")
+    value = float(value)
+    ok = value >= 0 if allow_zero else value > 0
+    if not (math.isfinite(value) and ok):
+        allowed = "non-negative" if allow_zero else "positive"
+        raise InvalidArgumentError(f"{name}: must be {allowed} and finite, got {value!r}")
+    return value
+
+
+def _per_agent(value, name: str, *, allow_zero: bool = False) -> np.ndarray | float:
+    if np.ndim(value) == 0:
+        return _positive(value, name, allow_zero=allow_zero)
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 1:
+        raise ShapeError(f"{name}: expected a number or one value per agent (N,), got {arr.shape}")
+    for k, v in enumerate(arr):
+        _positive(float(v), f"{name}[{k}]", allow_zero=allow_zero)
+    arr.flags.writeable = False
+    return arr
+
+
+def _column(value, N: int, name: str) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (N,)) if np.ndim(value) == 0 else (
+        np.asarray(value, dtype=np.float64)
+    )
+    if arr.shape != (N,):
+        raise ShapeError(f"{name}: expected one value per agent ({N},), got {arr.shape}")
+    return arr
+
+
+class Trigger:
+    """Base class: ``kind`` for the integrator and ``params(N)`` of shape (N, k)."""
+
+    kind: int = K.TRIG_NONE
+    #: Checked only every ``every`` seconds (None: continuously, with event location).
+    every: float | None = None
+
+    def params(self, N: int) -> np.ndarray:
+        return np.zeros((N, 0))
+
+    def sample_every(self, dt: float) -> int:
+        """Check period in substeps (0: continuous); ``every`` must be a multiple of ``dt``."""
+        if self.every is None:
+            return 0
+        ratio = self.every / dt
+        k = round(ratio)
+        if k < 1 or abs(ratio - k) > 1e-9 * max(1.0, ratio):
+            raise StepSizeError(
+                f"sampled: h = {self.every} must be a positive integer multiple of the substep "
+                f"dt = {dt} (h/dt = {ratio}); choose h = k * dt"
+            )
+        return int(k)
+
+    def check(self, network) -> None:
+        """Raise if this trigger cannot be used on ``network``."""
+
+
+class Never(Trigger):
+    """Only the broadcasts at ``t = 0`` (the navigators then run open loop)."""
+
+    def __repr__(self) -> str:
+        return "Never()"
+
+
+class Periodic(Trigger):
+    """All agents broadcast every ``period`` seconds (the paper's trigger (1), T = 0.5)."""
+
+    kind = K.TRIG_PERIODIC
+
+    def __init__(self, period: float) -> None:
+        self.period = _positive(period, "period")
+
+    def params(self, N):
+        return _column(self.period, N, "period")[:, None].copy()
+
+    def __repr__(self):
+        return f"Periodic({self.period})"
+
+
+class Event(Trigger):
+    r"""The paper's distributed trigger: broadcast when :math:`\|y_i^s - \hat y_i^s\|_\infty`
+    reaches :math:`\varepsilon_i` (a number or one per agent; :math:`\varepsilon_i > 0`).
+
+    ``eps_low`` is reserved for the delay-tolerant variant (imperfect channels).
+    """
+
+    kind = K.TRIG_EVENT
+
+    def __init__(self, eps, *, eps_low=None) -> None:
+        self.eps = _per_agent(eps, "eps")
+        if eps_low is not None:
+            raise InvalidArgumentError(
+                "eps_low: the delay-tolerant trigger needs a channel model, which this version "
+                "does not have yet; leave eps_low=None"
+            )
+
+    def params(self, N):
+        return _column(self.eps, N, "eps")[:, None].copy()
+
+    def __repr__(self):
+        return f"Event({self.eps!r})"
+
+
+class DecayingEvent(Trigger):
+    r"""Time-decaying threshold :math:`\varepsilon(t) = c_0 + c_1 e^{-\alpha t}` (Seyboth et al.)."""
+
+    kind = K.TRIG_DECAYING
+
+    def __init__(self, c0: float, c1: float, alpha: float) -> None:
+        self.c0 = _positive(c0, "c0")
+        self.c1 = _positive(c1, "c1", allow_zero=True)
+        self.alpha = _positive(alpha, "alpha", allow_zero=True)
+
+    def params(self, N):
+        return np.tile([self.c0, self.c1, self.alpha], (N, 1)).astype(np.float64)
+
+    def __repr__(self):
+        return f"DecayingEvent({self.c0}, {self.c1}, {self.alpha})"
+
+
+class StateEvent(Trigger):
+    r"""State-dependent threshold :math:`\varepsilon_i = \varepsilon_0 + \sigma \|(Lap\,\hat y^s)_i\|_\infty`
+    (Dimarogonas, Frazzoli, Johansson), from the agent's own and held neighbour values."""
+
+    kind = K.TRIG_STATE
+
+    def __init__(self, eps0: float, sigma: float) -> None:
+        self.eps0 = _positive(eps0, "eps0")
+        self.sigma = _positive(sigma, "sigma", allow_zero=True)
+
+    def params(self, N):
+        return np.tile([self.eps0, self.sigma], (N, 1)).astype(np.float64)
+
+    def __repr__(self):
+        return f"StateEvent({self.eps0}, {self.sigma})"
+
+
+class Centralized(Trigger):
+    r"""Dimarogonas–Johansson centralized trigger: every agent broadcasts when
+    :math:`\|\hat y^s - y^s\|_2 \ge \sigma \|(Lap \otimes I) y^s\|_2 / \|Lap\|_2` with a positive
+    gap (so it does not fire at every substep once consensus is reached).
+
+    It assumes the own-broadcast consensus form on an undirected graph (``check`` enforces it).
+    """
+
+    kind = K.TRIG_CENTRAL
+
+    def __init__(self, sigma: float) -> None:
+        self.sigma = _positive(sigma, "sigma")
+
+    def params(self, N):
+        return np.full((N, 1), self.sigma)
+
+    def check(self, network):
+        if network.graph.directed:
+            raise InvalidArgumentError(
+                "Centralized: the Dimarogonas-Johansson trigger assumes an undirected graph"
+            )
+        if not (network.algorithm.consensus_like and network.algorithm.own_broadcast):
+            raise InvalidArgumentError(
+                "Centralized: assumes the own-broadcast consensus form u^s = -Lap yhat^s "
+                f"(Consensus(form='own')); the network uses {network.algorithm!r}"
+            )
+
+    def __repr__(self):
+        return f"Centralized({self.sigma})"
+
+
+class _Sampled(Trigger):
+    def __init__(self, inner: Trigger, every: float) -> None:
+        self.inner = inner
+        self.kind = inner.kind
+        self.every = _positive(every, "h")
+
+    def params(self, N):
+        return self.inner.params(N)
+
+    def check(self, network):
+        self.inner.check(network)
+
+    def __repr__(self):
+        return f"sampled({self.inner!r}, {self.every})"
+
+
+def sampled(trigger: Trigger, h: float) -> Trigger:
+    """``trigger`` checked only at ``t = k h`` (``h`` a multiple of the substep); broadcasts
+    happen at those instants, at most one per agent per ``h``."""
+    if not isinstance(trigger, Trigger) or isinstance(trigger, _Sampled):
+        raise ArgumentTypeError(f"trigger: expected an unsampled Trigger, got {trigger!r}")
+    return _Sampled(trigger, h)
