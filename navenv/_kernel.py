@@ -327,7 +327,11 @@ def trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi):
             phi[i] = -1.0
     elif kind == TRIG_PERIODIC:
         for i in range(N):
-            phi[i] = t - (H[o_tl + i, b] + Q[qo + i, b]) + TIME_TOL_REL * dt
+            # Due at the next multiple of the period after the last broadcast, so that rounding
+            # of the located instants never accumulates.
+            T = Q[qo + i, b]
+            due = (math.floor(H[o_tl + i, b] / T + 0.5) + 1.0) * T
+            phi[i] = t - due + TIME_TOL_REL * dt
     elif kind == TRIG_EVENT:
         for i in range(N):
             phi[i] = _gap(X, H, Cm, i, b, n, m, d, o_xs) - Q[qo + i, b]

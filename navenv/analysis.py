@@ -543,28 +543,35 @@ def _horner(coef: np.ndarray, tau: float) -> float:
 
 
 def _poly_roots(ch: np.ndarray, cd: np.ndarray, width: float, *, crossing: bool) -> list[float]:
-    """Zeros in ``(0, width)`` of the polynomial ``ch`` (derivative values ``cd``, a polynomial
-    in the same variable): one when ``crossing``, else 0 or 2 around the extremum."""
+    """Zeros in ``[0, width]`` of the polynomial ``ch`` (``cd``: its time derivative, a
+    polynomial in the same variable): one when ``crossing``, else 0 or 2 around the extremum.
+
+    Signs are re-evaluated on the polynomial; where they disagree with the propagated grid
+    values (a zero within rounding of an end), the nearer end is returned as the breakpoint.
+    """
     xtol = 1e-14 * width
 
     def h(tau: float) -> float:
         return _horner(ch, tau)
 
+    def root(lo: float, hi: float) -> float:
+        h_lo, h_hi = h(lo), h(hi)
+        if h_lo * h_hi >= 0:  # a zero within rounding of an end
+            return lo if abs(h_lo) <= abs(h_hi) else hi
+        return float(scipy.optimize.brentq(h, lo, hi, xtol=xtol))
+
     if crossing:
-        return [scipy.optimize.brentq(h, 0.0, width, xtol=xtol)]
+        return [root(0.0, width)]
 
     def dh(tau: float) -> float:
         return _horner(cd, tau)
 
     if dh(0.0) * dh(width) >= 0:
         return []
-    te = scipy.optimize.brentq(dh, 0.0, width, xtol=xtol)
+    te = float(scipy.optimize.brentq(dh, 0.0, width, xtol=xtol))
     if h(te) * h(0.0) >= 0:
         return []
-    return [
-        scipy.optimize.brentq(h, 0.0, te, xtol=xtol),
-        scipy.optimize.brentq(h, te, width, xtol=xtol),
-    ]
+    return [root(0.0, te), root(te, width)]
 
 
 # =========================================================================================

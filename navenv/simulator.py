@@ -35,6 +35,7 @@ class BatchState:
     kstep: np.ndarray  # (B,) substeps since t = 0
     status: np.ndarray  # (B,) K.ST_RUNNING or K.ST_DIVERGED
     trig_rows: int = 0  # rows of Q that belong to the trigger
+    terms: np.ndarray | None = None  # uncertainty term table with rows offset past the trigger's
 
     @property
     def B(self) -> int:
@@ -59,8 +60,10 @@ def initial_state(network: Network, x0: np.ndarray, unc_params: np.ndarray, trig
     H = np.zeros((held_rows(network), B))
     Q = np.zeros((trig_rows + network.packed.n_unc_params, B))
     Q[trig_rows:] = unc_params.T
+    terms = network.packed.terms.copy()
+    terms[:, 1] += trig_rows
     return BatchState(
-        X, H, Q, np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64), trig_rows
+        X, H, Q, np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64), trig_rows, terms
     )
 
 
@@ -113,6 +116,7 @@ def advance(
         force = np.zeros((N, B), dtype=np.bool_)
     if counters is None:
         counters = Counters.zeros(N, B)
+    # The trigger's parameters are the first rows of Q.
     trig = np.array([trigger.kind, 0, trigger.sample_every(dt), 0], dtype=np.int64)
     cb = network.uncertainty.callback
     S = state.X.shape[0]
@@ -125,7 +129,7 @@ def advance(
         ev_count = np.zeros(1, dtype=np.int64)
         args = (
             nsub, dt, state.X, state.H, state.Q, state.kstep, state.status, force, pk.net,
-            pk.dims, pk.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
+            pk.dims, state.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
             counters.acc_agent, rec, ev, ev_count,
         )  # fmt: skip
         if cb is not None:
@@ -156,8 +160,8 @@ class Trajectory:
 
     ``t`` (T,) is the substep grid up to the end (or the divergence), ``ideal``, ``navigator``
     and ``real`` are :class:`Signals`, ``dob`` holds the control generator's states
-    (``xhat``, ``zeta``, ``eta``), ``broadcasts`` lists ``(time, agent)`` in time order, the N
-    broadcasts at t = 0 included.
+    (``xhat``, ``zeta``, ``eta``), ``broadcasts`` lists ``(time, agent)`` in time order on
+    ``[0, t_final)``, the N broadcasts at t = 0 included.
     """
 
     t: np.ndarray
@@ -302,6 +306,8 @@ def simulate(
         xs = np.ascontiguousarray(rec[:, :, lay[block]])
         return Signals(xs, np.einsum("imn,tin->tim", C, xs))
 
+    # Broadcasts count on [0, t_final): one at the final instant would inform nothing.
+    ev = ev[ev[:, 0] < nsub * dt - K.TIME_TOL_REL * dt]
     order = np.lexsort((ev[:, 1], ev[:, 0]))
     broadcasts = [(float(ev[k, 0]), int(ev[k, 1])) for k in order]
     dob = {key: np.ascontiguousarray(rec[:, :, lay[key]]) for key in ("xhat", "zeta", "eta")}

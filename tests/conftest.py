@@ -1,0 +1,18 @@
+"""Shared fixtures: the paper's scenario and a fixed initial state."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# tests/reference.py is an independent oracle, imported as a plain module.
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+@pytest.fixture(scope="session")
+def x0_paper() -> np.ndarray:
+    """The initial state used throughout (uniform on [-5, 5], seed 2024)."""
+    return np.random.default_rng(2024).uniform(-5, 5, 4)
