@@ -8,6 +8,25 @@ from navenv import algorithms, analysis, errors, graph, scenarios, triggers, unc
 from navenv.model import AgentModel
 from navenv.network import Network
 from navenv.simulator import Trajectory, simulate
+from navenv import ncs_v0  # noqa: E402  (after the core it wraps)
+from navenv.ncs_v0 import env, parallel_env
+
+
+def _register() -> None:
+    import gymnasium
+    import pettingzoo
+
+    if "navenv/ncs-v0" not in pettingzoo.parallel_registry:
+        pettingzoo.register("parallel", "navenv/ncs-v0", "navenv.ncs_v0:parallel_env",
+                            max_cycles=200)
+        pettingzoo.register("aec", "navenv/ncs-v0", "navenv.ncs_v0:env", max_cycles=200)
+    if "navenv/NCS-v0" not in gymnasium.registry:
+        # 200 decisions = the default 10 s horizon at the default 0.05 s decision period.
+        gymnasium.register("navenv/NCS-v0", entry_point="navenv.ncs_v0:NCSGymEnv",
+                           max_episode_steps=200)
+
+
+_register()
 
 __all__ = [
     "AgentModel",
@@ -15,8 +34,11 @@ __all__ = [
     "Trajectory",
     "algorithms",
     "analysis",
+    "env",
     "errors",
     "graph",
+    "ncs_v0",
+    "parallel_env",
     "scenarios",
     "simulate",
     "triggers",

@@ -100,16 +100,16 @@ def held_offsets(N, m, d):
 
 
 @jit()
-def _outputs(X, Cm, i, d, o, m, n, W, ow, b0, b1):
+def _outputs(X, Cm, i, d, o, m, n, W, ow, b0, nb):
     # W[ow + c, b] = sum_k C[i, c, k] X[i d + o + k, b]
     for c in range(m):
-        for b in range(b0, b1):
+        for b in range(b0, b0 + nb):
             W[ow + c, b] = 0.0
         for k in range(n):
             a = Cm[i, c, k]
             if a != 0.0:
                 r = i * d + o + k
-                for b in range(b0, b1):
+                for b in range(b0, b0 + nb):
                     W[ow + c, b] += a * X[r, b]
 
 
@@ -134,29 +134,29 @@ def _signed_pow(v, e):
 
 
 @jit()
-def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, b1, callback):
+def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, nb, callback):
     """D[oD + i n + r, b] = Delta_i(t_b, y_b)_r for the real outputs Y (rows i m + c)."""
     N, n, m = dims[0], dims[1], dims[2]
     for r in range(N * n):
-        for b in range(b0, b1):
+        for b in range(b0, b0 + nb):
             D[oD + r, b] = 0.0
     for k in range(terms.shape[0]):
         code = terms[k, 0]
         qo = terms[k, 1]
         if code == UNC_BIAS:
             for r in range(N * n):
-                for b in range(b0, b1):
+                for b in range(b0, b0 + nb):
                     D[oD + r, b] += Q[qo + r, b]
         elif code == UNC_SINE:
             for r in range(N * n):
-                for b in range(b0, b1):
+                for b in range(b0, b0 + nb):
                     amp = Q[qo + 3 * r, b]
                     D[oD + r, b] += amp * math.sin(Q[qo + 3 * r + 1, b] * ts[b] + Q[qo + 3 * r + 2, b])
         elif code == UNC_LINEAR:
             for i in range(N):
                 for r in range(n):
                     for c in range(m):
-                        for b in range(b0, b1):
+                        for b in range(b0, b0 + nb):
                             D[oD + i * n + r, b] += Q[qo + (i * n + r) * m + c, b] * Y[i * m + c, b]
         elif code == UNC_COUPLING:
             act = terms[k, 2]
@@ -166,7 +166,7 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, b1, callback):
                     j = src[e]
                     we = w[e]
                     for c in range(m):
-                        for b in range(b0, b1):
+                        for b in range(b0, b0 + nb):
                             v = Y[j * m + c, b]
                             if relative:
                                 v = v - Y[i * m + c, b]
@@ -174,7 +174,7 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, b1, callback):
                             for r in range(n):
                                 D[oD + i * n + r, b] += Q[qo + (i * n + r) * m + c, b] * a
         elif code == UNC_PAPER_I:
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 x1 = Y[0, b]
                 x2 = Y[1, b]
                 x3 = Y[2, b]
@@ -185,7 +185,7 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, b1, callback):
                 D[oD + 2, b] += x2 * x2 + x3 * x3 + x4
                 D[oD + 3, b] += 0.2 - 3.0 * x3 + x4
         elif code == UNC_PAPER_II:
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 x1 = Y[0, b]
                 x2 = Y[1, b]
                 x3 = Y[2, b]
@@ -196,7 +196,7 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, b1, callback):
                 D[oD + 3, b] += x3 + x4
     if callback is not None:
         # Pure-Python build only (numba prunes this branch when callback is None).
-        for b in range(b0, b1):
+        for b in range(b0, b0 + nb):
             y = np.empty((N, m))
             for i in range(N):
                 for c in range(m):
@@ -208,8 +208,8 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, b1, callback):
 
 
 @jit()
-def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, b1, callback):
-    """dX = F(t, X) for copies b0..b1, with the held broadcasts H constant.
+def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, nb, callback):
+    """dX = F(t, X) for copies b0 .. b0 + nb - 1, with the held broadcasts H constant.
 
     Per agent, ``ds_i = M_i s_i + P_i a_i + c_i + E Delta_i``: a sparse linear part (the ideal
     model, navigator, DOB and plant equations, built once by ``navenv.dynamics``), the ideal
@@ -228,39 +228,39 @@ def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, b1, callback):
     w_aid = 2 * N * m
     w_D = 3 * N * m
     for i in range(N):
-        _outputs(X, Cm, i, d, o_xid, m, n, W, w_yid + i * m, b0, b1)
-        _outputs(X, Cm, i, d, o_x, m, n, W, w_y + i * m, b0, b1)
+        _outputs(X, Cm, i, d, o_xid, m, n, W, w_yid + i * m, b0, nb)
+        _outputs(X, Cm, i, d, o_x, m, n, W, w_y + i * m, b0, nb)
     # Ideal model: perfect communication, neighbours' current outputs, fixed link order.
     for i in range(N):
         for c in range(m):
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 W[w_aid + i * m + c, b] = 0.0
         for e in range(indptr[i], indptr[i + 1]):
             j = src[e]
             we = w[e]
             for c in range(m):
-                for b in range(b0, b1):
+                for b in range(b0, b0 + nb):
                     W[w_aid + i * m + c, b] += we * W[w_yid + j * m + c, b]
-    uncertainty(ts, W[w_y:w_y + N * m], W, w_D, Q, terms, dims, indptr, src, w, b0, b1, callback)
+    uncertainty(ts, W[w_y:w_y + N * m], W, w_D, Q, terms, dims, indptr, src, w, b0, nb, callback)
     for i in range(N):
         base = i * d
         for r in range(d):
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 dX[base + r, b] = H[o_cv + base + r, b]
         for q in range(nz_ptr[i], nz_ptr[i + 1]):
             a = nz_val[q]
             rr = base + nz_row[q]
             cc = base + nz_col[q]
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 dX[rr, b] += a * X[cc, b]
         for q in range(p_ptr[i], p_ptr[i + 1]):
             a = p_val[q]
             rr = base + p_row[q]
             cc = w_aid + i * m + p_col[q]
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 dX[rr, b] += a * W[cc, b]
         for r in range(n):
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 dX[base + o_x + r, b] += W[w_D + i * n + r, b]
 
 
@@ -271,25 +271,25 @@ def workspace_rows(N, n, m):
 
 
 @jit()
-def rk4(t0, h, X, Xout, K, Xs, ts, H, Q, W, net, dims, terms, b0, b1, callback):
+def rk4(t0, h, X, Xout, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback):
     """Xout = one classical RK4 step of size h from X at times t0 (per copy)."""
     S = X.shape[0]
-    for b in range(b0, b1):
+    for b in range(b0, b0 + nb):
         ts[b] = t0[b]
-    rhs(ts, X, K[0], H, Q, W, net, dims, terms, b0, b1, callback)
+    rhs(ts, X, K[0], H, Q, W, net, dims, terms, b0, nb, callback)
     for s in range(1, 4):
         c = 0.5 * h if s < 3 else h
         k = K[s - 1]
         for r in range(S):
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 Xs[r, b] = X[r, b] + c * k[r, b]
-        for b in range(b0, b1):
+        for b in range(b0, b0 + nb):
             ts[b] = t0[b] + c
-        rhs(ts, Xs, K[s], H, Q, W, net, dims, terms, b0, b1, callback)
+        rhs(ts, Xs, K[s], H, Q, W, net, dims, terms, b0, nb, callback)
     h6 = h / 6.0
     k1, k2, k3, k4 = K[0], K[1], K[2], K[3]
     for r in range(S):
-        for b in range(b0, b1):
+        for b in range(b0, b0 + nb):
             Xout[r, b] = X[r, b] + h6 * (k1[r, b] + 2.0 * k2[r, b] + 2.0 * k3[r, b] + k4[r, b])
 
 
@@ -530,7 +530,7 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
             if not (s > a and s < c):
                 s = 0.5 * (a + c)
             tb[b] = t
-            rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, b + 1, callback)
+            rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
             trigger_phi(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
             gs = _max_phi(phi, N)
             if gs >= 0.0:
@@ -547,7 +547,7 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
                 side = -1
         # Step exactly to the event instant t + c and fire every agent whose phi >= 0 there.
         tb[b] = t
-        rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, b + 1, callback)
+        rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
         if not _finite_within(Xn, b, xmax):
             return False
         for r in range(X.shape[0]):
@@ -565,7 +565,7 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
         if h <= tol:
             return True
         tb[b] = t
-        rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, b + 1, callback)
+        rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
         if not _finite_within(Xn, b, xmax):
             return False
         trigger_phi(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
@@ -577,10 +577,10 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
 
 
 @jit()
-def advance_chunk(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                   lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts, tb,
                   callback):
-    """Advance copies b0..b1 by nsub substeps of dt (see ``advance``)."""
+    """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``)."""
     N = dims[0]
     S = X.shape[0]
     kind = trig[0]
@@ -590,7 +590,7 @@ def advance_chunk(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     phi = np.empty(N)
     err_agent = np.empty(2 * N)
     # Broadcasts requested at the start of the call (t = 0, or the env's broadcast actions).
-    for b in range(b0, b1):
+    for b in range(b0, b0 + nb):
         if status[b] != ST_RUNNING:
             continue
         t = kstep[b] * dt
@@ -602,20 +602,20 @@ def advance_chunk(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     record = rec.shape[0] > 0
     if record:
         for r in range(S):
-            for b in range(b0, b1):
+            for b in range(b0, b0 + nb):
                 rec[0, r, b] = X[r, b]
     # e at the start of the call, for the trapezoid rule.
-    for b in range(b0, b1):
+    for b in range(b0, b0 + nb):
         e_nav, e_real = _errors(X, b, dims, Cm, err_agent)
         acc[4, b] = e_nav
         acc[5, b] = e_real
         for i in range(2 * N):
             acc_agent[2 * N + i, b] = err_agent[i]
     for k in range(nsub):
-        for b in range(b0, b1):
+        for b in range(b0, b0 + nb):
             tb[b] = kstep[b] * dt
-        rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, b1, callback)
-        for b in range(b0, b1):
+        rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
+        for b in range(b0, b0 + nb):
             if status[b] != ST_RUNNING:
                 continue
             t0 = kstep[b] * dt
@@ -654,7 +654,7 @@ def advance_chunk(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
                 acc_agent[2 * N + i, b] = err_agent[i]
         if record:
             for r in range(S):
-                for b in range(b0, b1):
+                for b in range(b0, b0 + nb):
                     rec[k + 1, r, b] = X[r, b]
 
 
@@ -687,8 +687,16 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
     N, n, m, p = dims[0], dims[1], dims[2], dims[3]
     B = X.shape[1]
     Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
-    advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm,
-                  xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts, tb, callback)
+    if B == 1:
+        # A literal width of 1 lets the compiler drop the inner loops over copies (and their
+        # aliasing checks), which otherwise dominate a single copy's cost.
+        advance_chunk(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts,
+                      tb, callback)
+    else:
+        advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts,
+                      tb, callback)
 
 
 @jit(parallel=True)
@@ -704,8 +712,8 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
     size = (B + nchunks - 1) // nchunks
     for c in prange(nchunks):
         b0 = c * size
-        b1 = min(B, b0 + size)
-        if b0 < b1:
-            advance_chunk(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+        nb = min(B, b0 + size) - b0
+        if nb > 0:
+            advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                           lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W,
                           ts, tb, None)

@@ -443,16 +443,21 @@ class Graph:
             lap = scipy.sparse.csr_array(diag - self.adjacency(sparse=True))
             lap.sort_indices()
             return lap
-        lap = -self.adjacency()
-        lap[np.diag_indices(self.num_nodes)] = self.in_degree
+        n = self.num_nodes
+        lap = np.zeros((n, n))
+        lap[self.dst, self.src] = -self.weight
+        lap[np.diag_indices(n)] = self.in_degree
         return lap
 
     def laplacian_norm2(self) -> float:
         """Spectral norm ``||Lap||_2`` (largest singular value), computed once and cached.
 
-        Dense LAPACK up to 1000 nodes; above, ARPACK on the sparse matrix (``eigsh`` for an
-        undirected graph, whose Laplacian is symmetric positive semi-definite, ``svds``
-        otherwise) from a fixed start vector, so the value is reproducible.
+        Dense LAPACK up to 1000 nodes. Above, ARPACK ``eigsh`` in shift-invert mode on the sparse
+        matrix ``M = Lap`` (undirected: symmetric positive semi-definite, so ``||Lap||_2`` is its
+        largest eigenvalue) or ``M = Lap^T Lap`` (directed: the largest eigenvalue is
+        ``||Lap||_2^2``), shifted just above the bound ``||Lap||_1 ||Lap||_inf >= ||Lap||_2^2``
+        (undirected: ``2 max_i d_i >= ||Lap||_2``). The start vector is fixed, so the value is
+        reproducible, and it agrees with the dense value to rounding.
         """
         cached = self.__dict__.get("_laplacian_norm2")
         if cached is not None:
@@ -466,18 +471,7 @@ class Graph:
             else:
                 value = float(np.linalg.eigvalsh(lap)[-1])
         else:
-            from scipy.sparse.linalg import eigsh, svds
-
-            lap = self.laplacian(sparse=True)
-            # ARPACK starts from a random vector unless given one; fix it for reproducibility.
-            # Not the ones vector: it is in the kernel of Lap and would stall the iteration.
-            v0 = np.random.default_rng(0).standard_normal(self.num_nodes)
-            if self.directed:
-                sv = svds(lap, k=1, v0=v0, return_singular_vectors=False, solver="arpack")
-                value = float(sv[0])
-            else:
-                ev = eigsh(lap, k=1, which="LA", v0=v0, return_eigenvectors=False)
-                value = float(abs(ev[0]))
+            value = _sparse_laplacian_norm2(self)
         self.__dict__["_laplacian_norm2"] = value
         return value
 
@@ -864,6 +858,30 @@ def _as_rng(seed: Any) -> np.random.Generator:
     if seed < 0:
         raise InvalidArgumentError(f"seed: got {int(seed)}; it must be >= 0")
     return np.random.default_rng(int(seed))
+
+
+def _sparse_laplacian_norm2(graph: Graph) -> float:
+    """``||Lap||_2`` by shift-invert Lanczos; O(fill-in of a sparse LU), no N x N matrix."""
+    from scipy.sparse.linalg import eigsh
+
+    lap = graph.laplacian(sparse=True)
+    if graph.directed:
+        matrix = (lap.T @ lap).tocsc()
+        absolute = abs(lap)
+        bound = float(absolute.sum(axis=0).max() * absolute.sum(axis=1).max())
+    else:
+        matrix = lap.tocsc()
+        bound = 2.0 * float(graph.in_degree.max())
+    # Plain Lanczos for the top eigenvalue stalls on clustered spectra (a 10,000-node line takes
+    # minutes). Shift-invert with sigma just above every eigenvalue maps the top one to an
+    # isolated dominant eigenvalue of (M - sigma I)^-1, which converges in a few iterations. The
+    # relative margin keeps M - sigma I nonsingular when the bound is attained (an even ring).
+    sigma = bound * (1.0 + 1e-8)
+    # ARPACK starts from a random vector unless given one; fix it for reproducibility. Not the
+    # ones vector: it is in the kernel of Lap.
+    v0 = np.random.default_rng(0).standard_normal(graph.num_nodes)
+    top = float(eigsh(matrix, k=1, sigma=sigma, which="LM", v0=v0, return_eigenvectors=False)[0])
+    return math.sqrt(max(top, 0.0)) if graph.directed else top
 
 
 def _parse_edges(edges: Any) -> tuple[IntArray, IntArray]:
