@@ -8,7 +8,7 @@ from navenv import algorithms, analysis, errors, graph, scenarios, triggers, unc
 from navenv.model import AgentModel
 from navenv.network import Network
 from navenv.simulator import Trajectory, simulate
-from navenv import ncs_v0  # noqa: E402  (after the core it wraps)
+from navenv import ncs_v0
 from navenv.ncs_v0 import env, parallel_env
 
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from navenv._checks import number
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
 
 __all__ = [
@@ -179,7 +180,9 @@ class Formation(Consensus):
         mats = super().matrices(models, graph)
         N, m = len(models), models[0].m
         if self.offsets.shape != (N, m):
-            raise ShapeError(f"offsets: expected shape (N, m) = ({N}, {m}), got {self.offsets.shape}")
+            raise ShapeError(
+                f"offsets: expected shape (N, m) = ({N}, {m}), got {self.offsets.shape}"
+            )
         # h0_i = gain * (d_i deg_i - sum_j a_ij d_j) = gain * (Lap d)_i
         h0 = self.gain * (graph.laplacian() @ self.offsets)
         return AlgorithmMatrices(**{**mats.__dict__, "h0": h0})
@@ -271,8 +274,4 @@ class LinearAlgorithm(Algorithm):
 
 
 def _positive(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ArgumentTypeError(f"{name}: expected a positive number, got {value!r}")
-    if not (np.isfinite(value) and value > 0):
-        raise InvalidArgumentError(f"{name}: must be positive and finite, got {value!r}")
-    return float(value)
+    return number(value, name)

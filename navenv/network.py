@@ -6,6 +6,7 @@ simulator and the environment read the arrays it packs for the integrator (``pac
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -14,7 +15,7 @@ import numpy as np
 
 from navenv.algorithms import Algorithm, AlgorithmMatrices, Consensus
 from navenv.dynamics import AgentMatrices, agent_matrices, local_layout
-from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
+from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError, StepSizeError
 from navenv.graph import Graph, make_graph
 from navenv.model import AgentModel
 from navenv.uncertainty import Uncertainty, make_uncertainty
@@ -105,7 +106,9 @@ class Network:
         if omega.ndim == 0:
             omega = np.full(N, float(omega))
         if omega.shape != (N,):
-            raise ShapeError(f"omega: expected a number or one value per agent ({N},), got {omega.shape}")
+            raise ShapeError(
+                f"omega: expected a number or one value per agent ({N},), got {omega.shape}"
+            )
         if not np.all(np.isfinite(omega) & (omega > 0)):
             raise InvalidArgumentError(
                 f"omega: the DOB filter bandwidth must be positive and finite, got {omega.tolist()}"
@@ -208,6 +211,57 @@ class Network:
         dims = np.array([N, n, m, self.p, g.num_links, self.local_size], dtype=np.int64)
         return Packed(net, dims, table, row, float(lapnorm) if lapnorm > 0 else 1.0)
 
+    @cached_property
+    def max_stable_substep(self) -> float:
+        """Largest RK4 substep that keeps every decaying linear mode decaying.
+
+        The modes are each agent's own loop (ideal model, navigator, DOB and plant: the
+        eigenvalues of ``M_i``) and the ideal model's network coupling (the eigenvalues of the
+        stacked ideal system for up to 1000 ideal states, an infinity-norm bound beyond).
+        Modes that do not decay (for example the navigator's marginal consensus mode) are not
+        limits. The uncertainty is not included: a large Lipschitz constant can need less.
+        """
+        from navenv.analysis import rk4_stable_step
+
+        am = self.agent_matrices
+        lay = local_layout(self.n, self.m, self.p)
+        eigs = [np.linalg.eigvals(am.M[i]) for i in range(self.N)]
+        ideal = np.r_[lay["x_id"], lay["z_id"]] if self.p else np.arange(lay["x_id"].stop)
+        k = ideal.size
+        C = np.stack([mdl.C for mdl in self.models])
+        g = self.graph
+        if self.N * k <= 1000:
+            big = np.zeros((self.N * k, self.N * k))
+            for i in range(self.N):
+                big[i * k : (i + 1) * k, i * k : (i + 1) * k] = am.M[i][np.ix_(ideal, ideal)]
+            for e in range(g.num_links):
+                i, j, wgt = int(g.dst[e]), int(g.src[e]), float(g.weight[e])
+                coupling = wgt * am.P[i][ideal] @ C[j]  # (k, n) acting on x_id of j
+                big[i * k : (i + 1) * k, j * k : j * k + self.n] += coupling
+            eigs.append(np.linalg.eigvals(big))
+        else:
+            row = max(
+                np.abs(am.M[i][np.ix_(ideal, ideal)]).sum(axis=1).max()
+                + g.in_degree[i] * np.abs(am.P[i][ideal]).sum(axis=1).max()
+                * np.abs(C).sum(axis=2).max()
+                for i in range(self.N)
+            )
+            eigs.append(np.array([-row]))
+        lam = np.concatenate(eigs)
+        scale = max(1.0, float(np.abs(lam).max(initial=0.0)))
+        decaying = lam[lam.real < -1e-9 * scale]
+        return float(rk4_stable_step(decaying)) if decaying.size else math.inf
+
+    def check_substep(self, dt: float, name: str = "dt") -> None:
+        """Raise StepSizeError when ``dt`` exceeds :attr:`max_stable_substep`."""
+        limit = self.max_stable_substep
+        if dt > limit:
+            raise StepSizeError(
+                f"{name}: the substep {dt} is too large for RK4 to be stable on this network "
+                f"(the DOB filter omega = {self.omega.max()} and A_m set its fastest modes); "
+                f"the largest stable substep is {limit:.6g}: use {name} <= {limit:.3g}"
+            )
+
     def sample_uncertainty(self, rng: np.random.Generator) -> np.ndarray:
         """One episode's uncertainty parameters (rows of Q after the trigger's)."""
         q = np.asarray(self.uncertainty.sample(rng, self.N, self.n, self.m), dtype=np.float64)
@@ -227,7 +281,7 @@ class Network:
         return (
             f"Network({label}N={self.N}, n={self.n}, m={self.m}, graph={self.graph!r}, "
             f"algorithm={self.algorithm!r}, uncertainty={self.uncertainty!r}, "
-            f"omega={self.omega[0] if np.all(self.omega == self.omega[0]) else self.omega.tolist()})"
+            f"omega={_omega_repr(self.omega)})"
         )
 
     def replace(self, **changes) -> Network:
@@ -235,10 +289,16 @@ class Network:
         valid = {"models", "graph", "algorithm", "uncertainty", "omega", "name"}
         unknown = sorted(set(changes) - valid)
         if unknown:
-            raise ArgumentTypeError(f"replace: unknown field(s) {unknown}; valid are {sorted(valid)}")
+            raise ArgumentTypeError(
+                f"replace: unknown field(s) {unknown}; valid are {sorted(valid)}"
+            )
         kw = {
             "models": self.models, "graph": self.graph, "algorithm": self.algorithm,
             "uncertainty": self.uncertainty, "omega": self.omega, "name": self.name,
         }  # fmt: skip
         kw.update(changes)
         return Network(**kw)
+
+
+def _omega_repr(omega: np.ndarray):
+    return float(omega[0]) if np.all(omega == omega[0]) else omega.tolist()

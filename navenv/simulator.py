@@ -7,7 +7,6 @@ layout of ``navenv._kernel``); ``simulate`` and the environment both advance it 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,7 +14,8 @@ import numpy as np
 from navenv import _build
 from navenv import _kernel as K
 from navenv.dynamics import local_layout
-from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError, StepSizeError
+from navenv._checks import integer_ratio, number
+from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
 from navenv.network import Network
 from navenv.triggers import Never, Trigger
 
@@ -206,12 +206,7 @@ class Trajectory:
 
 
 def _check_number(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ArgumentTypeError(f"{name}: expected a number, got {value!r}")
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise InvalidArgumentError(f"{name}: must be positive and finite, got {value!r}")
-    return value
+    return number(value, name)
 
 
 def check_x0(network: Network, x0) -> np.ndarray:
@@ -233,14 +228,8 @@ def check_x0(network: Network, x0) -> np.ndarray:
 
 def steps_in(t_final: float, dt: float, name: str = "t_final") -> int:
     """``t_final / dt`` as an int, or a StepSizeError when it is not (close to) one."""
-    ratio = t_final / dt
-    k = round(ratio)
-    if k < 1 or abs(ratio - k) > 1e-9 * max(1.0, ratio):
-        raise StepSizeError(
-            f"{name}: {name} / dt = {ratio} must be a positive integer (dt = {dt}); "
-            f"use {name} = k * dt, for example {max(k, 1) * dt}"
-        )
-    return int(k)
+    return integer_ratio(t_final, dt, f"{name} / dt ({name} = {t_final}, dt = {dt})",
+                         f"use {name} a multiple of dt, for example {name} = {{k}}")
 
 
 def simulate(
@@ -285,6 +274,7 @@ def simulate(
     dt = _check_number(dt, "dt")
     xmax = _check_number(xmax, "xmax")
     nsub = steps_in(t_final, dt)
+    network.check_substep(dt)
     trigger.check(network)
     x = check_x0(network, x0)
     N, n, m, p = network.N, network.n, network.m, network.p

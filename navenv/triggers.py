@@ -10,12 +10,11 @@ event-triggered control). All agents broadcast at ``t = 0``, and those broadcast
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from navenv import _kernel as K
-from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError, StepSizeError
+from navenv._checks import integer_ratio, number
+from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
 
 __all__ = [
     "Centralized",
@@ -30,14 +29,7 @@ __all__ = [
 
 
 def _positive(value, name: str, *, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ArgumentTypeError(f"{name}: expected a number, got {value!r}")
-    value = float(value)
-    ok = value >= 0 if allow_zero else value > 0
-    if not (math.isfinite(value) and ok):
-        allowed = "non-negative" if allow_zero else "positive"
-        raise InvalidArgumentError(f"{name}: must be {allowed} and finite, got {value!r}")
-    return value
+    return number(value, name, allow_zero=allow_zero)
 
 
 def _per_agent(value, name: str, *, allow_zero: bool = False) -> np.ndarray | float:
@@ -75,14 +67,10 @@ class Trigger:
         """Check period in substeps (0: continuous); ``every`` must be a multiple of ``dt``."""
         if self.every is None:
             return 0
-        ratio = self.every / dt
-        k = round(ratio)
-        if k < 1 or abs(ratio - k) > 1e-9 * max(1.0, ratio):
-            raise StepSizeError(
-                f"sampled: h = {self.every} must be a positive integer multiple of the substep "
-                f"dt = {dt} (h/dt = {ratio}); choose h = k * dt"
-            )
-        return int(k)
+        return integer_ratio(
+            self.every, dt, f"sampled: h / dt (h = {self.every}, dt = {dt})",
+            "choose h a multiple of the substep, for example h = {k}",
+        )
 
     def check(self, network) -> None:
         """Raise if this trigger cannot be used on ``network``."""
@@ -135,7 +123,10 @@ class Event(Trigger):
 
 
 class DecayingEvent(Trigger):
-    r"""Time-decaying threshold :math:`\varepsilon(t) = c_0 + c_1 e^{-\alpha t}` (Seyboth et al.)."""
+    r"""Time-decaying threshold :math:`\varepsilon(t) = c_0 + c_1 e^{-\alpha t}`.
+
+    From Seyboth, Dimarogonas and Johansson (2013).
+    """
 
     kind = K.TRIG_DECAYING
 
@@ -152,8 +143,12 @@ class DecayingEvent(Trigger):
 
 
 class StateEvent(Trigger):
-    r"""State-dependent threshold :math:`\varepsilon_i = \varepsilon_0 + \sigma \|(Lap\,\hat y^s)_i\|_\infty`
-    (Dimarogonas, Frazzoli, Johansson), from the agent's own and held neighbour values."""
+    r"""State-dependent threshold
+    :math:`\varepsilon_i = \varepsilon_0 + \sigma \|(Lap\,\hat y^s)_i\|_\infty`.
+
+    From Dimarogonas, Frazzoli and Johansson (2012); computed from the agent's own and held
+    neighbour values.
+    """
 
     kind = K.TRIG_STATE
 

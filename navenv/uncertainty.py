@@ -1,10 +1,11 @@
-r"""Uncertainties :math:`\Delta_i(t, y)` of the real plant (MODEL.md section 3), as composable terms.
+r"""Uncertainties :math:`\Delta_i(t, y)` of the real plant (MODEL.md section 3), as terms.
 
 Each term is data the compiled integrator evaluates (a code and per-agent parameters), so sums of
 terms cost nothing extra. Parameters may be fixed numbers or :class:`Uniform` ranges, drawn per
 agent at every episode from a seeded generator (``sample``): that is how a *family* of
 uncertainties is given. Each term reports its Lipschitz constant in the infinity norm of the
-stacked outputs on a box :math:`\|y\|_\infty \le \rho` and :math:`B_\Delta = \sup_t \|\Delta(t, 0)\|`,
+stacked outputs on a box :math:`\|y\|_\infty \le \rho` and
+:math:`B_\Delta = \sup_t \|\Delta(t, 0)\|`,
 or ``math.inf`` when none exists (the bound (19) is then infinite).
 
 Names registered for configuration files and the command line: ``zero``, ``quadratic``,
@@ -181,7 +182,7 @@ class Bias(Uncertainty):
 
 
 class Sinusoid(Uncertainty):
-    """``Delta_i = a_i sin(w_i t + phi_i)`` per state component (each a number, array or Uniform)."""
+    """``Delta_i = a_i sin(w_i t + phi_i)`` per state component (numbers, arrays or Uniform)."""
 
     def __init__(self, amplitude, frequency, phase=0.0) -> None:
         self.amplitude = _param(amplitude, "amplitude")
