@@ -100,20 +100,6 @@ def held_offsets(N, m, d):
 
 
 @jit()
-def _outputs(X, Cm, i, d, o, m, n, W, ow, b0, nb):
-    # W[ow + c, b] = sum_k C[i, c, k] X[i d + o + k, b]
-    for c in range(m):
-        for b in range(b0, b0 + nb):
-            W[ow + c, b] = 0.0
-        for k in range(n):
-            a = Cm[i, c, k]
-            if a != 0.0:
-                r = i * d + o + k
-                for b in range(b0, b0 + nb):
-                    W[ow + c, b] += a * X[r, b]
-
-
-@jit()
 def _activation(act, v):
     if act == ACT_IDENTITY:
         return v
@@ -208,28 +194,44 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, nb, callback):
 
 
 @jit()
+def _outputs(X, o, c_out, c_base, c_val, Y, oy, nm, b0, nb):
+    # Y[oy + i m + c, b] = sum_k C[i, c, k] X[i d + o + k, b], over C's nonzeros.
+    for r in range(nm):
+        for b in range(b0, b0 + nb):
+            Y[oy + r, b] = 0.0
+    for q in range(c_out.shape[0]):
+        a = c_val[q]
+        yr = oy + c_out[q]
+        xr = c_base[q] + o
+        for b in range(b0, b0 + nb):
+            Y[yr, b] += a * X[xr, b]
+
+
+@jit()
 def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, nb, callback):
     """dX = F(t, X) for copies b0 .. b0 + nb - 1, with the held broadcasts H constant.
 
     Per agent, ``ds_i = M_i s_i + P_i a_i + c_i + E Delta_i``: a sparse linear part (the ideal
     model, navigator, DOB and plant equations, built once by ``navenv.dynamics``), the ideal
     model's neighbour sum ``a_i = sum_j a_ij y_id_j``, a constant from the held broadcasts
-    (updated at each broadcast) and the uncertainty on the plant rows.
+    (updated at each broadcast) and the uncertainty on the plant rows. Every loop is flat over
+    precomputed nonzeros, in a fixed order.
     """
-    nz_ptr, nz_row, nz_col, nz_val = net[0], net[1], net[2], net[3]
-    p_ptr, p_row, p_col, p_val = net[4], net[5], net[6], net[7]
-    Cm, indptr, src, w = net[8], net[9], net[10], net[11]
+    M_row, M_col, M_val = net[0], net[1], net[2]
+    P_row, P_col, P_val = net[3], net[4], net[5]
+    c_out, c_base, c_val = net[6], net[7], net[16]
+    indptr, src, w = net[9], net[10], net[11]
+    plant_rows = net[17]
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     lo = local_offsets(n, m, p)
-    o_xid, o_x = lo[0], lo[7]
     o_cv = held_offsets(N, m, d)[3]
+    nm = N * m
     w_yid = 0
-    w_y = N * m
-    w_aid = 2 * N * m
-    w_D = 3 * N * m
-    for i in range(N):
-        _outputs(X, Cm, i, d, o_xid, m, n, W, w_yid + i * m, b0, nb)
-        _outputs(X, Cm, i, d, o_x, m, n, W, w_y + i * m, b0, nb)
+    w_y = nm
+    w_aid = 2 * nm
+    w_D = 3 * nm
+    _outputs(X, lo[0], c_out, c_base, c_val, W, w_yid, nm, b0, nb)
+    _outputs(X, lo[7], c_out, c_base, c_val, W, w_y, nm, b0, nb)
     # Ideal model: perfect communication, neighbours' current outputs, fixed link order.
     for i in range(N):
         for c in range(m):
@@ -241,27 +243,26 @@ def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, nb, callback):
             for c in range(m):
                 for b in range(b0, b0 + nb):
                     W[w_aid + i * m + c, b] += we * W[w_yid + j * m + c, b]
-    uncertainty(ts, W[w_y:w_y + N * m], W, w_D, Q, terms, dims, indptr, src, w, b0, nb, callback)
-    for i in range(N):
-        base = i * d
-        for r in range(d):
-            for b in range(b0, b0 + nb):
-                dX[base + r, b] = H[o_cv + base + r, b]
-        for q in range(nz_ptr[i], nz_ptr[i + 1]):
-            a = nz_val[q]
-            rr = base + nz_row[q]
-            cc = base + nz_col[q]
-            for b in range(b0, b0 + nb):
-                dX[rr, b] += a * X[cc, b]
-        for q in range(p_ptr[i], p_ptr[i + 1]):
-            a = p_val[q]
-            rr = base + p_row[q]
-            cc = w_aid + i * m + p_col[q]
-            for b in range(b0, b0 + nb):
-                dX[rr, b] += a * W[cc, b]
-        for r in range(n):
-            for b in range(b0, b0 + nb):
-                dX[base + o_x + r, b] += W[w_D + i * n + r, b]
+    uncertainty(ts, W[w_y:w_y + nm], W, w_D, Q, terms, dims, indptr, src, w, b0, nb, callback)
+    for r in range(N * d):
+        for b in range(b0, b0 + nb):
+            dX[r, b] = H[o_cv + r, b]
+    for q in range(M_row.shape[0]):
+        a = M_val[q]
+        rr = M_row[q]
+        cc = M_col[q]
+        for b in range(b0, b0 + nb):
+            dX[rr, b] += a * X[cc, b]
+    for q in range(P_row.shape[0]):
+        a = P_val[q]
+        rr = P_row[q]
+        cc = w_aid + P_col[q]
+        for b in range(b0, b0 + nb):
+            dX[rr, b] += a * W[cc, b]
+    for r in range(N * n):
+        rr = plant_rows[r]
+        for b in range(b0, b0 + nb):
+            dX[rr, b] += W[w_D + r, b]
 
 
 @jit()

@@ -175,31 +175,42 @@ class Network:
         N, n, m = self.N, self.n, self.m
         am = self.agent_matrices
 
-        def sparse(mat):
-            # Per-agent nonzeros in row-major order: the integrator's fixed summation order.
-            ptr = np.zeros(N + 1, dtype=np.int64)
+        d = self.local_size
+        lay = local_layout(n, m, self.p)
+
+        def flat(mat):
+            # Nonzeros of every agent's matrix, agent by agent and row-major inside: the
+            # integrator's fixed summation order. Rows are absolute (i d + r); columns absolute
+            # too, or into the neighbour sums (i m + c) for P.
             rows, cols, vals = [], [], []
+            width = mat.shape[2]
             for i in range(N):
                 r, c = np.nonzero(mat[i])
-                rows.append(r)
-                cols.append(c)
+                rows.append(i * d + r)
+                cols.append(i * (d if width == d else m) + c)
                 vals.append(mat[i][r, c])
-                ptr[i + 1] = ptr[i] + r.size
             cat = np.concatenate
-            return ptr, cat(rows).astype(np.int64), cat(cols).astype(np.int64), cat(vals)
+            return cat(rows).astype(np.int64), cat(cols).astype(np.int64), cat(vals)
 
+        C_all = np.stack([x.C for x in self.models])
+        ci, cc, ck = np.nonzero(C_all)
+        c_out = (ci * m + cc).astype(np.int64)
+        c_base = (ci * d + ck).astype(np.int64)
+        c_val = np.ascontiguousarray(C_all[ci, cc, ck])
+        plant_rows = (np.arange(N)[:, None] * d + lay["x"].start + np.arange(n)).ravel()
         g = self.graph
         order = np.argsort(g.src, kind="stable")
         out_ptr = np.zeros(N + 1, dtype=np.int64)
         np.cumsum(np.bincount(g.src, minlength=N), out=out_ptr[1:])
         C = np.ascontiguousarray(np.stack([x.C for x in self.models]), dtype=np.float64)
         net = (
-            *sparse(am.M), *sparse(am.P), C,
+            *flat(am.M), *flat(am.P), c_out, c_base, C,
             np.ascontiguousarray(g.indptr, dtype=np.int64),
             np.ascontiguousarray(g.src, dtype=np.int64),
             np.ascontiguousarray(g.weight, dtype=np.float64),
             out_ptr, order.astype(np.int64),
-            np.ascontiguousarray(am.R), np.ascontiguousarray(am.k),
+            np.ascontiguousarray(am.R), np.ascontiguousarray(am.k), c_val,
+            plant_rows.astype(np.int64),
         )  # fmt: skip
         terms = self.uncertainty.terms(N, n, m)
         table = np.zeros((len(terms), 4), dtype=np.int64)
