@@ -99,7 +99,7 @@ def held_offsets(N, m, d):
     return o_own, o_agg, o_tl, o_cv, o_held
 
 
-@jit()
+@jit(inline="always")
 def _activation(act, v):
     if act == ACT_IDENTITY:
         return v
@@ -110,7 +110,7 @@ def _activation(act, v):
     return math.sin(v)
 
 
-@jit()
+@jit(inline="always")
 def _signed_pow(v, e):
     if v > 0.0:
         return v**e
@@ -119,7 +119,7 @@ def _signed_pow(v, e):
     return 0.0
 
 
-@jit()
+@jit(inline="always")
 def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, nb, callback):
     """D[oD + i n + r, b] = Delta_i(t_b, y_b)_r for the real outputs Y (rows i m + c)."""
     N, n, m = dims[0], dims[1], dims[2]
@@ -193,7 +193,7 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, nb, callback):
                     D[oD + i * n + r, b] += extra[i, r]
 
 
-@jit()
+@jit(inline="always")
 def _outputs(X, o, c_out, c_base, c_val, Y, oy, nm, b0, nb):
     # Y[oy + i m + c, b] = sum_k C[i, c, k] X[i d + o + k, b], over C's nonzeros.
     for r in range(nm):
@@ -207,7 +207,7 @@ def _outputs(X, o, c_out, c_base, c_val, Y, oy, nm, b0, nb):
             Y[yr, b] += a * X[xr, b]
 
 
-@jit()
+@jit(inline="always")
 def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, nb, callback):
     """dX = F(t, X) for copies b0 .. b0 + nb - 1, with the held broadcasts H constant.
 

@@ -572,9 +572,9 @@ def test_parameter_validation():
     for bad in (True, "0.2", None):
         with pytest.raises(ArgumentTypeError, match="value"):
             U.Bias(bad)
-    with pytest.raises(InvalidArgumentError, match="amplitude.*finite"):
+    with pytest.raises(InvalidArgumentError, match=r"amplitude.*finite"):
         U.Sinusoid(math.nan, 1.0)
-    with pytest.raises(InvalidArgumentError, match="frequency.*finite"):
+    with pytest.raises(InvalidArgumentError, match=r"frequency.*finite"):
         U.Sinusoid(1.0, [1.0, math.inf])
     with pytest.raises(ArgumentTypeError, match="gain"):
         U.Linear("big")
