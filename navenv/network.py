@@ -101,8 +101,18 @@ class Network:
                 f"algorithm: expected a navenv.algorithms.Algorithm, got {self.algorithm!r}"
             )
         unc = make_uncertainty(self.uncertainty)
-        unc.check(N, n, m)
-        omega = np.asarray(self.omega, dtype=np.float64)
+        try:
+            unc.check(N, n, m)
+        except ShapeError as exc:
+            raise ShapeError(f"uncertainty: {exc}") from None
+        if isinstance(self.omega, bool | str) or (
+            np.ndim(self.omega) > 0 and any(isinstance(v, bool | str) for v in np.ravel(self.omega))
+        ):
+            raise ArgumentTypeError(f"omega: expected a number or numbers, got {self.omega!r}")
+        try:
+            omega = np.array(self.omega, dtype=np.float64)  # a copy: never freeze the caller's
+        except (TypeError, ValueError) as exc:
+            raise ArgumentTypeError(f"omega: expected a number or numbers, got {self.omega!r}") from exc
         if omega.ndim == 0:
             omega = np.full(N, float(omega))
         if omega.shape != (N,):

@@ -118,7 +118,7 @@ def advance(
         counters = Counters.zeros(N, B)
     # The trigger's parameters are the first rows of Q.
     trig = np.array([trigger.kind, 0, trigger.sample_every(dt), 0], dtype=np.int64)
-    cb = network.uncertainty.callback
+    cb = network.uncertainty.make_callback(network.N, network.n)
     S = state.X.shape[0]
     rec = np.zeros((nsub + 1 if record else 0, S, B))
     cap = events_capacity

@@ -21,7 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from navenv import _kernel as K
-from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError, UnknownNameError
+from navenv.errors import (
+    ArgumentTypeError,
+    InvalidArgumentError,
+    ShapeError,
+    UncertaintyError,
+    UnknownNameError,
+)
 
 __all__ = [
     "Bias",
@@ -73,8 +79,9 @@ class Term:
 class Uncertainty:
     """Base class. Subclasses define ``terms``, ``sample``, ``lipschitz`` and ``bias_bound``."""
 
-    #: Python callables (only :class:`Callback`) force the plain-Python integrator.
-    callback: Callable | None = None
+    def make_callback(self, N: int, n: int) -> Callable | None:
+        """A checked Python callable for the plain-Python integrator, or None (compiled)."""
+        return None
 
     def terms(self, N: int, n: int, m: int) -> list[Term]:
         raise NotImplementedError
@@ -98,6 +105,13 @@ class Uncertainty:
 
     def check(self, N: int, n: int, m: int) -> None:
         """Raise if this uncertainty cannot act on N agents with n states and m outputs."""
+        expected = sum(t.size for t in self.terms(N, n, m))
+        params = self.sample(np.random.default_rng(0), N, n, m)
+        if params.shape != (expected,):
+            raise ShapeError(
+                f"uncertainty {self!r}: its parameters do not fit N={N} agents with n={n} "
+                f"states and m={m} outputs"
+            )
 
     def __add__(self, other: Uncertainty) -> Uncertainty:
         if not isinstance(other, Uncertainty):
@@ -367,35 +381,28 @@ class Callback(Uncertainty):
         self.fn = fn
         self._lipschitz = math.inf if lipschitz is None else float(lipschitz)
         self._bias = math.inf if bias_bound is None else float(bias_bound)
-        self._shape: tuple[int, int] | None = None
 
     def terms(self, N, n, m):
-        self._shape = (N, n)
         return []
 
     def sample(self, rng, N, n, m):
         return np.zeros(0)
 
-    @property
-    def callback(self):
+    def make_callback(self, N: int, n: int):
         fn = self.fn
-        shape = self._shape
+        shape = (N, n)
+        flat_ok = {(N * n,)} | ({(N,)} if n == 1 else set())
 
         def call(t, y, _b):
             out = np.asarray(fn(t, y), dtype=np.float64)
-            if shape is not None and out.shape != shape:
-                if out.size == shape[0] * shape[1]:
-                    out = out.reshape(shape)
-                else:
-                    from navenv.errors import UncertaintyError
-
+            if out.shape != shape:
+                if out.shape not in flat_ok:
                     raise UncertaintyError(
                         f"uncertainty callback returned shape {out.shape} at t={t}; expected "
-                        f"{shape} (agents x states)"
+                        f"{shape} (agents x states)" + (f" or ({N},)" if n == 1 else "")
                     )
+                out = out.reshape(shape)
             if not np.all(np.isfinite(out)):
-                from navenv.errors import UncertaintyError
-
                 raise UncertaintyError(
                     f"uncertainty callback returned non-finite values at t={t}: {out.tolist()}"
                 )
@@ -437,12 +444,12 @@ class Sum(Uncertainty):
     def check(self, N, n, m):
         for p in self.parts:
             p.check(N, n, m)
+        super().check(N, n, m)
 
-    @property
-    def callback(self):
+    def make_callback(self, N, n):
         for p in self.parts:
             if isinstance(p, Callback):
-                return p.callback
+                return p.make_callback(N, n)
         return None
 
     def lipschitz(self, rho, graph, m=1):
@@ -489,11 +496,18 @@ def make_uncertainty(spec) -> Uncertainty:
         return Zero()
     if isinstance(spec, str):
         try:
-            return _REGISTRY[spec]()
+            factory = _REGISTRY[spec]
         except KeyError:
             raise UnknownNameError(
                 f"uncertainty: unknown name {spec!r}; registered names are {uncertainty_names()}"
             ) from None
+        made = factory()
+        if not isinstance(made, Uncertainty):
+            raise ArgumentTypeError(
+                f"uncertainty: the factory registered as {spec!r} returned {made!r}, not an "
+                "Uncertainty"
+            )
+        return made
     if callable(spec):
         return Callback(spec)
     raise ArgumentTypeError(

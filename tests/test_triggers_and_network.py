@@ -222,21 +222,11 @@ def test_per_agent_omega():
     assert net.replace(omega=5.0).omega.tolist() == [5.0] * 4
 
 
-@pytest.mark.xfail(
-    reason="Network does not type-check omega: np.asarray('fast', float64) raises numpy's bare "
-    "ValueError (and omega='30' or True are accepted as numbers) (navenv bug)",
-    strict=True,
-)
 def test_omega_of_the_wrong_type_is_a_navenv_error():
     with pytest.raises(NavenvError, match="omega"):
         _net(omega="fast")
 
 
-@pytest.mark.xfail(
-    reason="Network sets writeable=False on the caller's own (N,) float64 omega array (np.asarray "
-    "does not copy) (navenv bug)",
-    strict=True,
-)
 def test_network_does_not_freeze_the_callers_omega():
     omega = np.array([10.0, 20.0, 30.0, 40.0])
     _net(omega=omega)

@@ -558,10 +558,6 @@ def test_register_uncertainty(registry):
         U.register_uncertainty("x", U.Zero())
 
 
-@pytest.mark.xfail(
-    reason="make_uncertainty does not check what a registered factory returns (navenv bug)",
-    strict=True,
-)
 def test_registered_factory_must_return_an_uncertainty(registry):
     U.register_uncertainty("broken", lambda: 42)
     with pytest.raises(NavenvError, match="broken"):
@@ -600,19 +596,8 @@ def test_paper_terms_need_the_papers_dimensions():
                        uncertainty=U.Bias(1.0) + U.PaperII())
 
 
-def test_bias_of_wrong_shape_is_rejected():
-    net = navenv.Network(models=AgentModel.scalar(), graph=line(4), uncertainty=U.Bias([1, 2, 3]))
-    with pytest.raises(ShapeError, match=r"value: shape \(3,\) does not broadcast to \(4, 1\)"):
-        navenv.simulate(net, T.Never(), np.zeros(4), 0.01)
-
-
-@pytest.mark.xfail(
-    reason="Network validates the uncertainty's dimensions only via check(), which Bias/Linear/"
-    "Sinusoid/Coupling do not implement: a wrong parameter shape surfaces only at simulate time",
-    strict=True,
-)
 def test_bias_of_wrong_shape_is_rejected_when_the_network_is_built():
-    with pytest.raises(ShapeError):
+    with pytest.raises(ShapeError, match=r"value: shape \(3,\) does not broadcast to \(4, 1\)"):
         navenv.Network(models=AgentModel.scalar(), graph=line(4), uncertainty=U.Bias([1, 2, 3]))
 
 
@@ -638,11 +623,6 @@ def test_callback_flat_output_of_the_right_size_is_accepted():
     np.testing.assert_array_equal(flat.real.x, col.real.x)
 
 
-@pytest.mark.xfail(
-    reason="Callback reshapes any output with N*n entries, so a transposed (n, N) array is "
-    "silently accepted and scrambles agents and states (navenv bug)",
-    strict=True,
-)
 def test_callback_transposed_output_is_rejected():
     net = _paper_with(lambda t, y: np.zeros((2, 4)), model=AgentModel.double_integrator())
     with pytest.raises(UncertaintyError, match=r"shape \(2, 4\)"):
@@ -674,12 +654,6 @@ def test_callback_receives_real_outputs_as_agents_by_outputs():
     assert sorted({round(s[0], 12) for s in seen}) == [0.0, 0.0005, 0.001]  # RK4 stages
 
 
-@pytest.mark.xfail(
-    reason="Callback stores the (N, n) shape of the last network whose packed arrays were built "
-    "(Callback._shape, set in terms()), so one Callback shared by two networks of different "
-    "sizes checks the wrong shape (navenv bug)",
-    strict=True,
-)
 def test_one_callback_can_serve_two_networks():
     cb = U.Callback(lambda t, y: 0.1 * y)
     small = navenv.Network(models=AgentModel.scalar(), graph=line(3), uncertainty=cb)
