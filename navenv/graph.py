@@ -298,10 +298,10 @@ class Graph:
             k = _first_asymmetric(dst, src, weight, n)
             if k is not None:
                 raise GraphError(
-                    f"src/dst: link ({int(src[k])}, {int(dst[k])}) with weight {weight[k]!r} "
-                    f"has no reverse link ({int(dst[k])}, {int(src[k])}) of the same weight; an "
-                    "undirected graph (directed=False) needs every link in both directions "
-                    "(Graph.from_edges adds them), or pass directed=True"
+                    f"src/dst: link ({int(src[k])}, {int(dst[k])}) with weight "
+                    f"{float(weight[k])!r} has no reverse link ({int(dst[k])}, {int(src[k])}) "
+                    "of the same weight; an undirected graph (directed=False) needs every link "
+                    "in both directions (Graph.from_edges adds them), or pass directed=True"
                 )
         indptr = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(np.bincount(dst, minlength=n), out=indptr[1:])
@@ -369,12 +369,16 @@ class Graph:
     @cached_property
     def in_degree(self) -> FloatArray:
         """Weighted in-degree ``sum_j A[i, j]``, float64 shape (N,), read-only."""
-        return _read_only(np.bincount(self.dst, weights=self.weight, minlength=self.num_nodes))
+        # bincount returns int64 when there are no links; the degree is always float64.
+        degree = np.bincount(self.dst, weights=self.weight, minlength=self.num_nodes)
+        return _read_only(degree.astype(np.float64))
 
     @cached_property
     def out_degree(self) -> FloatArray:
         """Weighted out-degree ``sum_i A[i, j]``, float64 shape (N,), read-only."""
-        return _read_only(np.bincount(self.src, weights=self.weight, minlength=self.num_nodes))
+        # bincount returns int64 when there are no links; the degree is always float64.
+        degree = np.bincount(self.src, weights=self.weight, minlength=self.num_nodes)
+        return _read_only(degree.astype(np.float64))
 
     @property
     def max_in_neighbours(self) -> int:
