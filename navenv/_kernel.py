@@ -304,19 +304,27 @@ def _ys(X, Cm, i, c, d, o_xs, n, b):
 
 
 @jit()
-def _gap(X, H, Cm, i, b, n, m, d, o_xs):
-    # ||y_s,i - own_i||_inf for copy b.
-    g = 0.0
+def _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G):
+    # G[b] = ||y_s,i - own_i||_inf for copies b0 .. b0 + nb - 1.
+    for b in range(b0, b0 + nb):
+        G[b] = 0.0
     for c in range(m):
-        v = abs(_ys(X, Cm, i, c, d, o_xs, n, b) - H[i * m + c, b])
-        if v > g:
-            g = v
-    return g
+        for b in range(b0, b0 + nb):
+            y = 0.0
+            for k in range(n):
+                y += Cm[i, c, k] * X[i * d + o_xs + k, b]
+            v = abs(y - H[i * m + c, b])
+            if v > G[b]:
+                G[b] = v
 
 
 @jit()
-def trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi):
-    """phi[i] = trigger function of agent i for copy b at time t; an agent fires when >= 0."""
+def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
+    """PHI[i, b] = trigger function of agent i for copy b at time tt[b]; fires when >= 0.
+
+    Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy).
+    ``G`` is scratch of length B.
+    """
     Cm, indptr, src, w = net[8], net[9], net[10], net[11]
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     o_xs = local_offsets(n, m, p)[2]
@@ -325,53 +333,62 @@ def trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi):
     qo = trig[1]
     if kind == TRIG_NONE:
         for i in range(N):
-            phi[i] = -1.0
+            for b in range(b0, b0 + nb):
+                PHI[i, b] = -1.0
     elif kind == TRIG_PERIODIC:
         for i in range(N):
-            # Due at the next multiple of the period after the last broadcast, so that rounding
-            # of the located instants never accumulates.
-            T = Q[qo + i, b]
-            due = (math.floor(H[o_tl + i, b] / T + 0.5) + 1.0) * T
-            phi[i] = t - due + TIME_TOL_REL * dt
+            for b in range(b0, b0 + nb):
+                # Due at the next multiple of the period after the last broadcast, so that
+                # rounding of the located instants never accumulates.
+                T = Q[qo + i, b]
+                due = (math.floor(H[o_tl + i, b] / T + 0.5) + 1.0) * T
+                PHI[i, b] = tt[b] - due + TIME_TOL_REL * dt
     elif kind == TRIG_EVENT:
         for i in range(N):
-            phi[i] = _gap(X, H, Cm, i, b, n, m, d, o_xs) - Q[qo + i, b]
+            _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
+            for b in range(b0, b0 + nb):
+                PHI[i, b] = G[b] - Q[qo + i, b]
     elif kind == TRIG_DECAYING:
         for i in range(N):
-            c0 = Q[qo + 3 * i, b]
-            c1 = Q[qo + 3 * i + 1, b]
-            al = Q[qo + 3 * i + 2, b]
-            phi[i] = _gap(X, H, Cm, i, b, n, m, d, o_xs) - (c0 + c1 * math.exp(-al * t))
+            _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
+            for b in range(b0, b0 + nb):
+                c0 = Q[qo + 3 * i, b]
+                c1 = Q[qo + 3 * i + 1, b]
+                al = Q[qo + 3 * i + 2, b]
+                PHI[i, b] = G[b] - (c0 + c1 * math.exp(-al * tt[b]))
     elif kind == TRIG_STATE:
         for i in range(N):
             # ||(Lap yhat)_i||_inf = ||d_i yhat_i - sum_j a_ij yhat_j||_inf, from held values.
             deg = 0.0
             for e in range(indptr[i], indptr[i + 1]):
                 deg += w[e]
-            lv = 0.0
-            for c in range(m):
-                v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
-                if v > lv:
-                    lv = v
-            thr = Q[qo + 2 * i, b] + Q[qo + 2 * i + 1, b] * lv
-            phi[i] = _gap(X, H, Cm, i, b, n, m, d, o_xs) - thr
+            _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
+            for b in range(b0, b0 + nb):
+                lv = 0.0
+                for c in range(m):
+                    v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
+                    if v > lv:
+                        lv = v
+                thr = Q[qo + 2 * i, b] + Q[qo + 2 * i + 1, b] * lv
+                PHI[i, b] = G[b] - thr
     else:  # TRIG_CENTRAL: ||yhat - y_s||_2 >= sigma ||Lap y_s||_2 / ||Lap||_2, all agents at once
-        gap2 = 0.0
-        lap2 = 0.0
-        for i in range(N):
-            for c in range(m):
-                yi = _ys(X, Cm, i, c, d, o_xs, n, b)
-                g = yi - H[o_own + i * m + c, b]
-                gap2 += g * g
-                acc = 0.0
-                for e in range(indptr[i], indptr[i + 1]):
-                    acc += w[e] * (yi - _ys(X, Cm, src[e], c, d, o_xs, n, b))
-                lap2 += acc * acc
-        val = -1.0
-        if gap2 > 0.0:
-            val = math.sqrt(gap2) - Q[qo, b] * math.sqrt(lap2) / lapnorm
-        for i in range(N):
-            phi[i] = val
+        for b in range(b0, b0 + nb):
+            gap2 = 0.0
+            lap2 = 0.0
+            for i in range(N):
+                for c in range(m):
+                    yi = _ys(X, Cm, i, c, d, o_xs, n, b)
+                    g = yi - H[o_own + i * m + c, b]
+                    gap2 += g * g
+                    acc = 0.0
+                    for e in range(indptr[i], indptr[i + 1]):
+                        acc += w[e] * (yi - _ys(X, Cm, src[e], c, d, o_xs, n, b))
+                    lap2 += acc * acc
+            val = -1.0
+            if gap2 > 0.0:
+                val = math.sqrt(gap2) - Q[qo, b] * math.sqrt(lap2) / lapnorm
+            for i in range(N):
+                PHI[i, b] = val
 
 
 @jit()
@@ -429,48 +446,49 @@ def _receiver(indptr, e, N):
 
 
 @jit()
-def _errors(X, b, dims, Cm, err_agent):
-    # Returns (max_i ||y_s - y_id||_inf, max_i ||y - y_s||_inf); fills per-agent values.
+def _errors(X, b0, nb, dims, Cm, E):
+    """Per copy: E[0, b] = max_i ||y_s - y_id||_inf, E[1, b] = max_i ||y - y_s||_inf, and the
+    per-agent values in E[2 + i, b] and E[2 + N + i, b]."""
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     lo = local_offsets(n, m, p)
     o_xid, o_xs, o_x = lo[0], lo[2], lo[7]
-    e_nav = 0.0
-    e_real = 0.0
+    for r in range(2 + 2 * N):
+        for b in range(b0, b0 + nb):
+            E[r, b] = 0.0
     for i in range(N):
-        a_nav = 0.0
-        a_real = 0.0
         base = i * d
         for c in range(m):
-            yid = 0.0
-            ys = 0.0
-            y = 0.0
-            for k in range(n):
-                cc = Cm[i, c, k]
-                yid += cc * X[base + o_xid + k, b]
-                ys += cc * X[base + o_xs + k, b]
-                y += cc * X[base + o_x + k, b]
-            d1 = abs(ys - yid)
-            d2 = abs(y - ys)
-            if d1 > a_nav:
-                a_nav = d1
-            if d2 > a_real:
-                a_real = d2
-        err_agent[i] = a_nav
-        err_agent[N + i] = a_real
-        if a_nav > e_nav:
-            e_nav = a_nav
-        if a_real > e_real:
-            e_real = a_real
-    return e_nav, e_real
+            for b in range(b0, b0 + nb):
+                yid = 0.0
+                ys = 0.0
+                y = 0.0
+                for k in range(n):
+                    cc = Cm[i, c, k]
+                    yid += cc * X[base + o_xid + k, b]
+                    ys += cc * X[base + o_xs + k, b]
+                    y += cc * X[base + o_x + k, b]
+                d1 = abs(ys - yid)
+                d2 = abs(y - ys)
+                if d1 > E[2 + i, b]:
+                    E[2 + i, b] = d1
+                if d2 > E[2 + N + i, b]:
+                    E[2 + N + i, b] = d2
+        for b in range(b0, b0 + nb):
+            if E[2 + i, b] > E[0, b]:
+                E[0, b] = E[2 + i, b]
+            if E[2 + N + i, b] > E[1, b]:
+                E[1, b] = E[2 + N + i, b]
 
 
 @jit()
-def _finite_within(X, b, xmax):
+def _finite(X, xmax, b0, nb, ok):
+    # ok[b] = every state of copy b finite and within |x| <= xmax (NaN fails the comparison).
+    for b in range(b0, b0 + nb):
+        ok[b] = 1
     for r in range(X.shape[0]):
-        v = X[r, b]
-        if not (abs(v) <= xmax):  # also false for NaN
-            return False
-    return True
+        for b in range(b0, b0 + nb):
+            if not (abs(X[r, b]) <= xmax):
+                ok[b] = 0
 
 
 @jit()
@@ -486,27 +504,34 @@ def _record_event(ev, ev_count, t, i, b):
 
 
 @jit()
-def _max_phi(phi, N):
-    g = phi[0]
+def _max_phi(PHI, b, N):
+    g = PHI[0, b]
     for i in range(1, N):
-        if phi[i] > g:
-            g = phi[i]
+        if PHI[i, b] > g:
+            g = PHI[i, b]
     return g
 
 
 @jit()
-def _fire(phi, t, b, X, H, net, dims, bcount, ev, ev_count):
+def _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count):
     N = dims[0]
     for i in range(N):
-        if phi[i] >= 0.0:
+        if PHI[i, b] >= 0.0:
             broadcast(i, b, t, X, H, net, dims)
             bcount[i, b] += 1
             _record_event(ev, ev_count, t, i, b)
 
 
 @jit()
+def _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt):
+    tt[b] = t
+    trigger_phi(tt, X, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G)
+    return _max_phi(PHI, b, dims[0])
+
+
+@jit()
 def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms, trig, lapnorm,
-                     phi, bcount, ev, ev_count, xmax, callback):
+                     PHI, G, tt, bcount, ev, ev_count, xmax, ok, callback):
     """Advance copy b over one substep [t0, t0 + dt], firing every event inside it exactly.
 
     On entry Xn[:, b] holds the full step from X[:, b] and some phi at its end is >= 0. Returns
@@ -514,16 +539,14 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
     N = dims[0]
     t = t0
     h = dt
+    tol = EVENT_TOL_REL * dt
     for _piece in range(1000000):
         # Illinois (modified regula falsi) on g(tau) = max_i phi_i(RK4(X, tau)), g(0) < 0.
-        trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi)
-        ga = _max_phi(phi, N)
+        ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+        gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
         a = 0.0
         c = h
-        trigger_phi(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
-        gc = _max_phi(phi, N)
         side = 0
-        tol = EVENT_TOL_REL * dt
         for _it in range(EVENT_MAXIT):
             if c - a <= tol or gc <= EVENT_FTOL:
                 break
@@ -532,8 +555,7 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
                 s = 0.5 * (a + c)
             tb[b] = t
             rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
-            trigger_phi(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
-            gs = _max_phi(phi, N)
+            gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
             if gs >= 0.0:
                 c = s
                 gc = gs
@@ -549,28 +571,28 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
         # Step exactly to the event instant t + c and fire every agent whose phi >= 0 there.
         tb[b] = t
         rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
-        if not _finite_within(Xn, b, xmax):
+        _finite(Xn, xmax, b, 1, ok)
+        if not ok[b]:
             return False
         for r in range(X.shape[0]):
             X[r, b] = Xn[r, b]
         t = t + c
-        trigger_phi(t, X, H, Q, b, net, dims, trig, lapnorm, dt, phi)
-        if _max_phi(phi, N) < 0.0:
+        best = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+        if best < 0.0:
             # Rounding put the located instant a hair before the crossing: fire the closest.
-            best = _max_phi(phi, N)
             for i in range(N):
-                if phi[i] == best:
-                    phi[i] = 0.0
-        _fire(phi, t, b, X, H, net, dims, bcount, ev, ev_count)
+                if PHI[i, b] == best:
+                    PHI[i, b] = 0.0
+        _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count)
         h = (t0 + dt) - t
         if h <= tol:
             return True
         tb[b] = t
         rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
-        if not _finite_within(Xn, b, xmax):
+        _finite(Xn, xmax, b, 1, ok)
+        if not ok[b]:
             return False
-        trigger_phi(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
-        if _max_phi(phi, N) < 0.0:
+        if _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt) < 0.0:
             for r in range(X.shape[0]):
                 X[r, b] = Xn[r, b]
             return True
@@ -584,12 +606,18 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``)."""
     N = dims[0]
     S = X.shape[0]
+    B = X.shape[1]
     kind = trig[0]
     sample_every = trig[2]
     continuous = kind != TRIG_NONE and sample_every == 0
     Cm = net[8]
-    phi = np.empty(N)
-    err_agent = np.empty(2 * N)
+    PHI = np.empty((N, B))
+    G = np.empty(B)
+    tt = np.empty(B)
+    E = np.empty((2 + 2 * N, B))
+    ok = np.empty(B, dtype=np.int64)
+    fired = np.zeros(B, dtype=np.int64)
+    stepped = np.zeros(B, dtype=np.int64)
     # Broadcasts requested at the start of the call (t = 0, or the env's broadcast actions).
     for b in range(b0, b0 + nb):
         if status[b] != ST_RUNNING:
@@ -606,53 +634,66 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
             for b in range(b0, b0 + nb):
                 rec[0, r, b] = X[r, b]
     # e at the start of the call, for the trapezoid rule.
+    _errors(X, b0, nb, dims, Cm, E)
     for b in range(b0, b0 + nb):
-        e_nav, e_real = _errors(X, b, dims, Cm, err_agent)
-        acc[4, b] = e_nav
-        acc[5, b] = e_real
-        for i in range(2 * N):
-            acc_agent[2 * N + i, b] = err_agent[i]
+        acc[4, b] = E[0, b]
+        acc[5, b] = E[1, b]
+    for i in range(2 * N):
+        for b in range(b0, b0 + nb):
+            acc_agent[2 * N + i, b] = E[2 + i, b]
     for k in range(nsub):
         for b in range(b0, b0 + nb):
             tb[b] = kstep[b] * dt
         rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
+        _finite(Xn, xmax, b0, nb, ok)
         for b in range(b0, b0 + nb):
+            fired[b] = 0
+        if continuous:
+            for b in range(b0, b0 + nb):
+                tt[b] = tb[b] + dt
+            trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G)
+            for b in range(b0, b0 + nb):
+                if _max_phi(PHI, b, N) >= 0.0:
+                    fired[b] = 1
+        # Copies without an event take the full step (vectorised); the others are located.
+        for r in range(S):
+            for b in range(b0, b0 + nb):
+                if ok[b] == 1 and fired[b] == 0 and status[b] == ST_RUNNING:
+                    X[r, b] = Xn[r, b]
+        for b in range(b0, b0 + nb):
+            stepped[b] = 0
             if status[b] != ST_RUNNING:
                 continue
-            t0 = kstep[b] * dt
-            ok = _finite_within(Xn, b, xmax)
-            if ok and continuous:
-                trigger_phi(t0 + dt, Xn, H, Q, b, net, dims, trig, lapnorm, dt, phi)
-                if _max_phi(phi, N) >= 0.0:
-                    ok = _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
-                                          terms, trig, lapnorm, phi, bcount, ev, ev_count, xmax,
-                                          callback)
-                else:
-                    for r in range(S):
-                        X[r, b] = Xn[r, b]
-            elif ok:
-                for r in range(S):
-                    X[r, b] = Xn[r, b]
-            if not ok:
+            good = ok[b] == 1
+            if good and fired[b] == 1:
+                good = _locate_and_step(b, tb[b], dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
+                                        terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count,
+                                        xmax, ok, callback)
+            if not good:
                 status[b] = ST_DIVERGED
                 continue
             kstep[b] += 1
-            t1 = kstep[b] * dt
+            stepped[b] = 1
             if kind != TRIG_NONE and sample_every > 0 and kstep[b] % sample_every == 0:
-                trigger_phi(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, phi)
-                _fire(phi, t1, b, X, H, net, dims, bcount, ev, ev_count)
-            e_nav, e_real = _errors(X, b, dims, Cm, err_agent)
-            acc[0, b] += 0.5 * dt * (acc[4, b] + e_nav)
-            acc[1, b] += 0.5 * dt * (acc[5, b] + e_real)
-            acc[4, b] = e_nav
-            acc[5, b] = e_real
-            if e_nav > acc[2, b]:
-                acc[2, b] = e_nav
-            if e_real > acc[3, b]:
-                acc[3, b] = e_real
-            for i in range(2 * N):
-                acc_agent[i, b] += 0.5 * dt * (acc_agent[2 * N + i, b] + err_agent[i])
-                acc_agent[2 * N + i, b] = err_agent[i]
+                t1 = kstep[b] * dt
+                _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+                _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count)
+        _errors(X, b0, nb, dims, Cm, E)
+        for b in range(b0, b0 + nb):
+            if stepped[b] == 1:
+                acc[0, b] += 0.5 * dt * (acc[4, b] + E[0, b])
+                acc[1, b] += 0.5 * dt * (acc[5, b] + E[1, b])
+                acc[4, b] = E[0, b]
+                acc[5, b] = E[1, b]
+                if E[0, b] > acc[2, b]:
+                    acc[2, b] = E[0, b]
+                if E[1, b] > acc[3, b]:
+                    acc[3, b] = E[1, b]
+        for i in range(2 * N):
+            for b in range(b0, b0 + nb):
+                if stepped[b] == 1:
+                    acc_agent[i, b] += 0.5 * dt * (acc_agent[2 * N + i, b] + E[2 + i, b])
+                    acc_agent[2 * N + i, b] = E[2 + i, b]
         if record:
             for r in range(S):
                 for b in range(b0, b0 + nb):

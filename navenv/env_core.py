@@ -5,16 +5,23 @@ end, auto-reset). The PettingZoo view (``navenv.ncs_v0``), the SB3 adapter and t
 tool are thin layers over it. See ``navenv.ncs_v0.parallel_env`` for the specification of
 spaces, rewards and episode end; this module implements it.
 
-Auto-reset (``autoreset=True``): when copy ``b`` ends (termination or truncation), the arrays
-returned by :meth:`NCSCore.step` hold that copy's *new* first observation, and
-``infos["final_observation"][b]`` the last observation of the finished episode
-(``infos["_final"][b]`` is True); this is the convention of SB3's VecEnv. With
-``autoreset=False`` a finished copy stays finished until :meth:`NCSCore.reset`.
+Auto-reset (``autoreset=True``): when copy ``b`` ends (termination or truncation), the
+observations returned by :meth:`NCSCore.step` hold that copy's *new* first observation (its
+``time`` field is 0), while its rewards, flags and the other ``infos`` arrays still describe the
+step that ended the finished episode; ``infos["_final"]`` (B,) marks the copies that ended,
+``infos["final_observation"][b]`` holds copy ``b``'s last observation and
+``infos["final_state"][b]`` its last :meth:`NCSCore.state_array` row (both keys are present only
+on steps where some copy ended). This is the convention of SB3's VecEnv. The new episode of copy
+``b`` continues that copy's random stream, so it equals the second episode of a single
+environment seeded ``seed + b`` (reset without a seed) given the same actions. With
+``autoreset=False`` a finished copy stays finished until :meth:`NCSCore.reset`: it is no longer
+integrated, its observation is frozen, its reward is 0 and its flags stay set.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -26,7 +33,7 @@ from navenv.dynamics import local_layout
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError, StepSizeError
 from navenv.network import Network
 from navenv.scenarios import make_scenario
-from navenv.simulator import DIVERGENCE_BOUND, Counters, advance, initial_state, set_trigger
+from navenv.simulator import DIVERGENCE_BOUND, Counters, advance, check_x0, initial_state
 from navenv.triggers import Event, Never
 
 __all__ = ["ACTION_MODES", "NCSConfig", "NCSCore", "ObservationLayout"]
@@ -36,6 +43,12 @@ ACTION_MODES = ("threshold", "broadcast")
 OBS_CLIP = 1e3
 #: The per-step error term of the reward is clipped here, which bounds the worst step cost.
 ERROR_CAP = 100.0
+#: In the reward an agent's broadcasts in one step count up to this many per substep (the event
+#: trigger can fire more than once per substep); with ERROR_CAP it bounds the worst step cost.
+BROADCAST_CAP_PER_SUBSTEP = 4
+#: Status of a copy that ended (truncated) and is not auto-reset: the integrator skips every
+#: copy whose status is not ``_kernel.ST_RUNNING``.
+_ST_FINISHED = 2
 
 
 @dataclass(frozen=True)
@@ -108,11 +121,14 @@ class NCSConfig:
     )  # fmt: skip
 
     @classmethod
-    def make(cls, **kw) -> NCSConfig:
+    def make(cls, *, extra_valid: tuple[str, ...] = (), **kw) -> NCSConfig:
+        """Validate ``kw``; ``extra_valid`` names the caller's own keywords for the message
+        that lists the valid ones when a keyword is unknown."""
         unknown = sorted(set(kw) - set(cls.VALID))
         if unknown:
+            valid = sorted(set(cls.VALID) | set(extra_valid))
             raise ArgumentTypeError(
-                f"unknown keyword argument(s) {unknown}; valid are {sorted(cls.VALID)}"
+                f"unknown keyword argument(s) {unknown}; valid are {valid}"
             )
         network = _network(kw)
         dp = _pos(kw.get("decision_period", 0.05), "decision_period")
@@ -187,6 +203,11 @@ class NCSConfig:
 DEFAULT_COMM_COST = 0.01
 
 
+def _capped(e: np.ndarray) -> np.ndarray:
+    """``min(e, ERROR_CAP)``, with anything non-finite counted as ``ERROR_CAP``."""
+    return np.where(np.isfinite(e), np.minimum(e, ERROR_CAP), ERROR_CAP)
+
+
 def _pos(value, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise ArgumentTypeError(f"{name}: expected a positive number, got {value!r}")
@@ -212,6 +233,7 @@ def _network(kw) -> Network:
     pieces = {k: kw[k] for k in _PIECES if kw.get(k) is not None}
     network = kw.get("network")
     scenario = kw.get("scenario")
+    scenario_kwargs = kw.get("scenario_kwargs")
     given = [name for name, v in (("scenario", scenario), ("network", network)) if v is not None]
     if pieces and given:
         raise InvalidArgumentError(
@@ -219,6 +241,19 @@ def _network(kw) -> Network:
         )
     if len(given) > 1:
         raise InvalidArgumentError("give either scenario or network, not both")
+    if scenario_kwargs is not None:
+        if not isinstance(scenario_kwargs, dict):
+            raise ArgumentTypeError(
+                f"scenario_kwargs: expected a dict of keyword arguments, got {scenario_kwargs!r}"
+            )
+        if network is not None or pieces or isinstance(scenario, Network):
+            with_ = "network" if network is not None else (
+                "a Network as scenario" if isinstance(scenario, Network) else
+                f"network pieces {sorted(pieces)}"
+            )
+            raise InvalidArgumentError(
+                f"scenario_kwargs go with a scenario name (default 'paper'), not with {with_}"
+            )
     if network is not None:
         if not isinstance(network, Network):
             raise ArgumentTypeError(f"network: expected a navenv Network, got {network!r}")
@@ -238,7 +273,7 @@ def _network(kw) -> Network:
         scenario = "paper"
     if isinstance(scenario, Network):
         return scenario
-    return make_scenario(scenario, **(kw.get("scenario_kwargs") or {}))
+    return make_scenario(scenario, **(scenario_kwargs or {}))
 
 
 class NCSCore:
@@ -260,13 +295,17 @@ class NCSCore:
     def __init__(self, num_envs: int = 1, *, autoreset: bool = True, threads: int = 1, **config):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ArgumentTypeError(f"num_envs: expected a positive int, got {num_envs!r}")
-        self.cfg = NCSConfig.make(**config)
+        if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1:
+            raise ArgumentTypeError(f"threads: expected a positive int, got {threads!r}")
+        self.cfg = NCSConfig.make(extra_valid=("num_envs", "autoreset", "threads"), **config)
         self.B = int(num_envs)
         self.autoreset = bool(autoreset)
         self.threads = int(threads)
         net = self.cfg.network
         self.network = net
         self.N, self.n, self.m, self.p = net.N, net.n, net.m, net.p
+        #: Agent names used in error messages (the PettingZoo view's agent ids).
+        self.agent_names = [f"agent_{i}" for i in range(self.N)]
         g = net.graph
         self.max_deg = max(1, g.max_in_neighbours)
         self.layout = ObservationLayout.build(self.m, self.max_deg, self.cfg.observe_real)
@@ -283,11 +322,16 @@ class NCSCore:
         self._alg = net.matrices
         self._trigger = Event(1.0) if self.cfg.action_mode == "threshold" else Never()
         self._trig_rows = self._trigger.params(self.N).size
-        self._l1 = max(dob_l1_norm(mdl, float(w)) for mdl, w in zip(net.models, net.omega))
+        pairs = zip(net.models, net.omega, strict=True)
+        self._l1 = max(dob_l1_norm(mdl, float(w)) for mdl, w in pairs)
         self._L_norm = max(float(np.abs(mdl.L).sum(axis=1).max()) for mdl in net.models)
         self._rngs = [np.random.default_rng() for _ in range(self.B)]
         self.state = None
         self._seeded = False
+        lo, hi = self.obs_bounds()
+        # Observations are clipped to the declared bounds (as float64, so the float32 cast
+        # stays inside them).
+        self._obs_lo, self._obs_hi = lo.astype(np.float64), hi.astype(np.float64)
 
     # -- spaces-related sizes ------------------------------------------------------------------
     @property
@@ -299,9 +343,12 @@ class NCSCore:
         return self.N * self._d + 2 * self.N * self.m + 1
 
     def eps_from_action(self, a: np.ndarray) -> np.ndarray:
-        """Threshold for action ``a`` in [-1, 1]: log-uniform on [eps_min, eps_max]."""
-        lo, hi = math.log(self.cfg.eps_min), math.log(self.cfg.eps_max)
-        return np.exp(lo + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (hi - lo))
+        """Threshold for action ``a`` in [-1, 1]: log-uniform on [eps_min, eps_max],
+        ``eps = eps_min * (eps_max / eps_min) ** ((a + 1) / 2)`` (float64)."""
+        cfg = self.cfg
+        lo, hi = math.log(cfg.eps_min), math.log(cfg.eps_max)
+        a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
+        return np.clip(np.exp(lo + (a + 1.0) * 0.5 * (hi - lo)), cfg.eps_min, cfg.eps_max)
 
     def action_from_eps(self, eps) -> np.ndarray:
         """Inverse of :meth:`eps_from_action` (clipped to [-1, 1])."""
@@ -324,41 +371,46 @@ class NCSCore:
         cfg, N, n = self.cfg, self.N, self.n
         rng = self._rngs[b]
         if cfg.x0_sampler is not None:
-            x0 = np.asarray(cfg.x0_sampler(rng, N, n), dtype=np.float64).reshape(N, n)
-        else:
-            x0 = rng.uniform(cfg.x0_low, cfg.x0_high, size=(N, n))
-        return x0
+            return check_x0(self.network, cfg.x0_sampler(rng, N, n))
+        return rng.uniform(cfg.x0_low, cfg.x0_high, size=(N, n))
 
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """Reset every copy; returns ``(obs (B, N, D), infos)``.
+        """Reset every copy; returns ``(obs (B, N, D) float32, infos)``.
 
-        ``options`` may hold ``"x0"``: (N, n), (N,) when n = 1, or (B, N, n) initial states.
+        ``seed`` seeds copy ``b`` with ``seed + b``; without it the copies' random streams go on
+        (the first reset without a seed draws fresh entropy). ``options`` may hold ``"x0"``:
+        (N, n), (N,) when n = 1, or (B, N, n) initial states; other keys are ignored with a
+        warning (PettingZoo's API test passes one). Each copy draws its initial state (unless
+        given) and then its uncertainty parameters from its own stream.
         """
         if seed is not None or not self._seeded:
             self.seed(seed)
         x0 = None
-        if options:
-            unknown = sorted(set(options) - {"x0"})
+        if options is not None:
+            if not isinstance(options, dict):
+                raise ArgumentTypeError(f"options: expected a dict or None, got {options!r}")
+            unknown = sorted(set(options) - {"x0"}, key=str)
             if unknown:
-                raise ArgumentTypeError(f"options: unknown key(s) {unknown}; valid is 'x0'")
+                warnings.warn(
+                    f"reset: ignoring unknown option(s) {unknown}; the only option is 'x0'",
+                    stacklevel=2,
+                )
             x0 = options.get("x0")
         x0s = self._x0_batch(x0)
         self._reset_copies(np.arange(self.B), x0s)
-        self._step_count = np.zeros(self.B, dtype=np.int64)
-        obs = self._observe()
-        return obs, self._reset_infos()
+        return self._observe().astype(np.float32), self._reset_infos()
 
     def _x0_batch(self, x0) -> np.ndarray:
         N, n, B = self.N, self.n, self.B
         if x0 is None:
             return np.stack([self._draw_x0(b) for b in range(B)])
-        from navenv.simulator import check_x0
-
         arr = np.asarray(x0, dtype=np.float64)
         if arr.ndim == 3 or (arr.ndim == 2 and n == 1 and arr.shape == (B, N) and B > 1):
             arr = arr.reshape(B, N, n) if arr.size == B * N * n else arr
             if arr.shape != (B, N, n):
-                raise InvalidArgumentError(f"options['x0']: expected ({B}, {N}, {n}), got {arr.shape}")
+                raise InvalidArgumentError(
+                    f"options['x0']: expected ({B}, {N}, {n}), got {arr.shape}"
+                )
             return np.stack([check_x0(self.network, a) for a in arr])
         one = check_x0(self.network, arr)
         return np.repeat(one[None], B, axis=0)
@@ -373,6 +425,8 @@ class NCSCore:
             self._rho = np.zeros(self.B)
             self._total_bcast = np.zeros((self.N, self.B), dtype=np.int64)
             self._diverged = np.zeros(self.B, dtype=bool)
+            self._truncated = np.zeros(self.B, dtype=bool)
+            self._step_count = np.zeros(self.B, dtype=np.int64)
         else:
             st = self.state
             st.X[:, idx] = fresh.X
@@ -384,28 +438,40 @@ class NCSCore:
             self._rho[idx] = 0.0
             self._total_bcast[:, idx] = 0
             self._diverged[idx] = False
+            self._truncated[idx] = False
+            self._step_count[idx] = 0
         # Every agent broadcasts at t = 0 (those broadcasts count).
         force = np.zeros((self.N, self.B), dtype=np.bool_)
         force[:, idx] = True
-        sub = self.state
         c = Counters.zeros(self.N, self.B)
-        advance(net, sub, 0, self.cfg.substep, Never(), force=force, counters=c)
+        advance(net, self.state, 0, self.cfg.substep, Never(), force=force, counters=c)
         self._total_bcast[:, idx] += c.bcount[:, idx]
-        self._t0_bcast = c.bcount
 
     def _reset_infos(self) -> dict:
         return {"broadcasts_total": self._total_bcast.T.copy()}
 
     # -- step ----------------------------------------------------------------------------------
+    def _who(self, b: int, i: int) -> str:
+        name = repr(self.agent_names[i])
+        return f"agent {name} of copy {b}" if self.B > 1 else f"agent {name}"
+
     def check_actions(self, actions) -> np.ndarray:
-        """Validate ``actions`` (B, N) or (B, N, 1); returns a float64 (N, B) array."""
+        """Validate ``actions`` (B, N) or (B, N, 1); returns a float64 (N, B) array.
+
+        Threshold mode takes finite values in [-1, 1] (1e-6 of slack, then clipped), broadcast
+        mode exactly 0 or 1; integer and float inputs of any width are accepted, strings and
+        objects are not. Errors name the agent (and the copy when B > 1) and the value."""
         B, N = self.B, self.N
         try:
             a = np.asarray(actions)
-        except Exception as exc:  # noqa: BLE001 - any failure to convert is the user's input
-            raise ActionError(f"actions: cannot convert {type(actions).__name__} to an array") from exc
+        except Exception as exc:  # any failure to convert is the user's input
+            raise ActionError(
+                f"actions: cannot convert {type(actions).__name__} to an array"
+            ) from exc
         if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == np.bool_):
-            raise ActionError(f"actions: expected numbers, got dtype {a.dtype}")
+            raise ActionError(f"actions: expected numbers, got dtype {a.dtype}: {actions!r}")
+        if np.issubdtype(a.dtype, np.complexfloating):
+            raise ActionError(f"actions: expected real numbers, got dtype {a.dtype}")
         if a.shape == (B, N, 1):
             a = a[..., 0]
         if a.shape != (B, N):
@@ -414,13 +480,15 @@ class NCSCore:
         bad = ~np.isfinite(a)
         if bad.any():
             b, i = np.argwhere(bad)[0]
-            raise ActionError(f"actions: agent {i} of copy {b} has a non-finite action {a[b, i]}")
+            raise ActionError(
+                f"actions: {self._who(b, i)} has a non-finite action {float(a[b, i])!r}"
+            )
         if self.cfg.action_mode == "threshold":
             out = (a < -1.0 - 1e-6) | (a > 1.0 + 1e-6)
             if out.any():
                 b, i = np.argwhere(out)[0]
                 raise ActionError(
-                    f"actions: agent {i} of copy {b} has action {a[b, i]} outside [-1, 1] "
+                    f"actions: {self._who(b, i)} has action {float(a[b, i])!r} outside [-1, 1] "
                     "(threshold mode maps [-1, 1] to [eps_min, eps_max] on a log scale)"
                 )
         else:
@@ -428,55 +496,67 @@ class NCSCore:
             if out.any():
                 b, i = np.argwhere(out)[0]
                 raise ActionError(
-                    f"actions: agent {i} of copy {b} has action {a[b, i]}; broadcast mode takes "
-                    "0 (stay silent) or 1 (broadcast now)"
+                    f"actions: {self._who(b, i)} has action {float(a[b, i])!r}; broadcast mode "
+                    "takes 0 (stay silent) or 1 (broadcast now)"
                 )
         return np.ascontiguousarray(a.T)
 
+    @property
+    def worst_step_cost(self) -> float:
+        """The largest cost one step can have (capped broadcasts and error)."""
+        cfg = self.cfg
+        return (cfg.comm_cost * BROADCAST_CAP_PER_SUBSTEP * cfg.substeps_per_decision
+                + cfg.error_weight * ERROR_CAP)  # fmt: skip
+
     def step(self, actions):
         """Advance every copy by one decision period; returns
-        ``(obs (B, N, D), rewards (B, N), terminated (B, N), truncated (B, N), infos)``."""
+        ``(obs (B, N, D) float32, rewards (B, N) float64, terminated (B, N), truncated (B, N),
+        infos)`` where ``infos`` maps names to (B, N) arrays (plus the auto-reset keys, see the
+        module docstring)."""
         if self.state is None:
             raise InvalidArgumentError("step called before reset: call reset(seed=...) first")
         cfg, N, B = self.cfg, self.N, self.B
         a = self.check_actions(actions)
         st = self.state
+        live = ~(self._diverged | self._truncated)  # (B,) copies that take this step
         if cfg.action_mode == "threshold":
             eps = self.eps_from_action(a)
             st.Q[:N] = eps
             force = None
-            self._eps_prev = eps
+            self._eps_prev[:, live] = eps[:, live]
         else:
             force = a > 0.5
         c = Counters.zeros(N, B)
         advance(self.network, st, cfg.substeps_per_decision, cfg.substep, self._trigger,
                 force=force, counters=c, xmax=cfg.divergence_bound, threads=self.threads)
-        self._step_count += 1
+        self._step_count += live
         self._total_bcast += c.bcount
-        diverged = (st.status == K.ST_DIVERGED) & ~self._diverged
+        diverged = (st.status == K.ST_DIVERGED) & live
         self._diverged |= diverged
         span = cfg.decision_period
-        e_nav = np.minimum(c.acc[0] / span, ERROR_CAP)  # step mean of max_i ||y_s - y_id||
+        # Step means of max_i ||y_s - y_id|| and of max_i ||y - y_s||, and per agent; the
+        # kernel keeps them finite, the caps keep the reward bounded.
+        e_nav = _capped(c.acc[0] / span)
         e_real = c.acc[1] / span
-        per_agent_nav = np.minimum(c.acc_agent[:N] / span, ERROR_CAP)  # (N, B)
-        kmax = cfg.substeps_per_decision
-        bc = np.minimum(c.bcount, kmax).astype(np.float64)
+        per_agent_nav = _capped(c.acc_agent[:N] / span)  # (N, B)
+        bc = np.minimum(c.bcount, BROADCAST_CAP_PER_SUBSTEP * cfg.substeps_per_decision)
+        bc = bc.astype(np.float64)
         if cfg.reward_scope == "team":
             cost = cfg.comm_cost * bc.mean(axis=0) + cfg.error_weight * e_nav  # (B,)
             rewards = -np.broadcast_to(cost, (N, B))
         else:
-            cost_i = cfg.comm_cost * (self._hood @ bc) + cfg.error_weight * (self._hood @ per_agent_nav)
-            rewards = -cost_i
+            rewards = -(cfg.comm_cost * (self._hood @ bc)
+                        + cfg.error_weight * (self._hood @ per_agent_nav))  # fmt: skip
         rewards = np.array(rewards, dtype=np.float64)
-        worst = cfg.comm_cost * kmax + cfg.error_weight * ERROR_CAP
-        remaining = cfg.max_cycles - self._step_count
-        if diverged.any():
-            rewards[:, diverged] -= (remaining[diverged] + 1) * worst
-        truncated_b = (self._step_count >= cfg.max_cycles) & ~self._diverged
-        terminated_b = self._diverged.copy()
+        # A diverged episode pays a full episode at the worst step cost on top of what it paid,
+        # so its return is below that of any episode that runs to the horizon.
+        rewards[:, diverged] -= cfg.max_cycles * self.worst_step_cost
+        rewards[:, ~live] = 0.0
+        newly_truncated = (self._step_count >= cfg.max_cycles) & live & ~diverged
+        self._truncated |= newly_truncated
+        st.status[newly_truncated] = _ST_FINISHED
         obs = self._observe()
-        rho = self._observed_rho()
-        self._rho = np.maximum(self._rho, rho)
+        self._rho = np.maximum(self._rho, self._observed_rho())
         infos = {
             "broadcasts": c.bcount.T.copy(),
             "broadcasts_total": self._total_bcast.T.copy(),
@@ -486,18 +566,17 @@ class NCSCore:
             "diverged": np.repeat(self._diverged[:, None], N, axis=1),
             "time": np.repeat((st.kstep * cfg.substep)[:, None], N, axis=1),
         }
-        terminated = np.repeat(terminated_b[:, None], N, axis=1)
-        truncated = np.repeat(truncated_b[:, None], N, axis=1)
-        done = terminated_b | truncated_b
+        terminated = np.repeat(self._diverged[:, None], N, axis=1)
+        truncated = np.repeat(self._truncated[:, None], N, axis=1)
+        done = diverged | newly_truncated
         if self.autoreset and done.any():
             idx = np.flatnonzero(done)
-            infos["final_observation"] = obs.copy()
+            infos["final_observation"] = obs.astype(np.float32)
             infos["final_state"] = self.state_array()
             infos["_final"] = done.copy()
             self._reset_copies(idx, np.stack([self._draw_x0(b) for b in idx]))
-            self._step_count[idx] = 0
             obs[idx] = self._observe()[idx]
-        return obs.astype(np.float32), rewards.T.astype(np.float32), terminated, truncated, infos
+        return obs.astype(np.float32), rewards.T.copy(), terminated, truncated, infos
 
     # -- observations and state ----------------------------------------------------------------
     def _view(self, block: str) -> np.ndarray:
@@ -523,14 +602,17 @@ class NCSCore:
         return u
 
     def _observe(self) -> np.ndarray:
+        """Every copy's observations (B, N, D) float64, clipped to :meth:`obs_bounds`."""
         N, m, B, L = self.N, self.m, self.B, self.layout
         cfg = self.cfg
         st = self.state
         H = st.H
-        o_own, o_agg, o_tl, o_cv, o_held = (int(v) for v in K.held_offsets(N, m, self._d))
+        o_own, _, o_tl, _, o_held = (int(v) for v in K.held_offsets(N, m, self._d))
         ys = np.einsum("imn,inb->imb", self._C, self._view("x_s"))  # (N, m, B)
         own = H[o_own : o_own + N * m].reshape(N, m, B)
         t = st.kstep * cfg.substep  # (B,)
+        # Time to go from the substep count, so that it is exactly 0 at the horizon.
+        to_go = (cfg.max_cycles * cfg.substeps_per_decision - st.kstep) * cfg.substep
         obs = np.zeros((B, N, L.size), dtype=np.float64)
         obs[:, :, L["y_s"]] = ys.transpose(2, 0, 1)
         obs[:, :, L["u_s"]] = self.navigator_input().transpose(2, 0, 1)
@@ -539,21 +621,26 @@ class NCSCore:
         tl = H[o_tl : o_tl + N]  # (N, B)
         obs[:, :, L["time_since_broadcast"]] = (t[None, :] - tl).T[:, :, None]
         obs[:, :, L["time"]] = np.broadcast_to(t[:, None, None], (B, N, 1))
-        obs[:, :, L["time_to_go"]] = np.broadcast_to((cfg.horizon - t)[:, None, None], (B, N, 1))
+        obs[:, :, L["time_to_go"]] = np.broadcast_to(to_go[:, None, None], (B, N, 1))
         obs[:, :, L["eps_prev"]] = self._eps_prev.T[:, :, None]
         held = H[o_held:].reshape(-1, m, B)  # (E, m, B)
         nb = held[self._nb_link] - ys[:, None, :, :]  # (N, max_deg, m, B)
-        nb = nb * self._nb_mask[:, :, None, None]
+        nb = np.where(self._nb_mask[:, :, None, None], nb, 0.0)
         obs[:, :, L["neighbours"]] = nb.transpose(3, 0, 1, 2).reshape(B, N, -1)
         obs[:, :, L["neighbour_mask"]] = self._nb_mask[None].astype(np.float64)
         if cfg.observe_real:
             y = np.einsum("imn,inb->imb", self._C, self._view("x"))
             obs[:, :, L["y_real"]] = y.transpose(2, 0, 1)
-        np.clip(obs, -OBS_CLIP, OBS_CLIP, out=obs)
+        # The state is finite (the integrator keeps a diverged copy's last finite state), but
+        # make sure no NaN can ever reach an observation.
+        np.nan_to_num(obs, copy=False, nan=0.0)
+        np.clip(obs, self._obs_lo, self._obs_hi, out=obs)
         return obs
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Finite lower and upper bounds of an agent's observation."""
+        """Finite lower and upper bounds (float32) of an agent's observation: output-like
+        fields in [-OBS_CLIP, OBS_CLIP], times in [0, horizon], ``eps_prev`` in [0, eps_max],
+        the mask in [0, 1]."""
         L = self.layout
         lo = np.full(L.size, -OBS_CLIP, dtype=np.float32)
         hi = np.full(L.size, OBS_CLIP, dtype=np.float32)
@@ -571,7 +658,8 @@ class NCSCore:
         N, m = self.N, self.m
         t = (st.kstep * self.cfg.substep)[None, :]
         out = np.concatenate([st.X, st.H[: 2 * N * m], t], axis=0).T
-        return np.clip(out, -self.cfg.divergence_bound, self.cfg.divergence_bound).astype(np.float32)
+        bound = self.cfg.divergence_bound
+        return np.clip(out, -bound, bound).astype(np.float32)
 
     def error_bound(self, b: int = 0) -> float:
         """A-posteriori bound (19) for copy ``b`` with the observed max |y| as rho_y; inf

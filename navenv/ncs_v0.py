@@ -9,15 +9,16 @@ Gymnasium view (joint action, team reward).
 from __future__ import annotations
 
 import copy
+import warnings
+from typing import ClassVar
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import EzPickle
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
-from navenv.env_core import NCSCore
+from navenv.env_core import NCSConfig, NCSCore
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
 from navenv.simulator import Signals
 
@@ -32,7 +33,7 @@ def batched_env(num_envs: int = 1, **kwargs) -> NCSCore:
     return NCSCore(num_envs, **kwargs)
 
 
-class NCSParallelEnv(ParallelEnv, EzPickle):
+class NCSParallelEnv(ParallelEnv):
     """Agents of an uncertain networked control system learn when to broadcast.
 
     Description
@@ -79,12 +80,14 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
 
     Rewards
     -------
-    Per step, ``-(comm_cost * b + error_weight * e)`` where ``b`` is the mean number of
-    broadcasts per agent in the step and ``e`` the step's time average of
-    ``max_i ||y_i^s - y_i^id||_inf`` (capped at 100). ``reward_scope="team"`` (default) gives
-    every agent this reward; ``"neighbourhood"`` averages broadcasts and per-agent errors over
-    the closed neighbourhood of each agent. A diverged episode ends with a penalty of
-    ``(remaining steps + 1) * worst step cost``, so ending early never pays.
+    Per step, ``-(comm_cost * b + error_weight * e)`` where ``b`` is the mean over agents of
+    the broadcasts in the step (an agent's count capped at 4 per substep, i.e. 200 per decision
+    at the defaults; threshold mode can fire more than once per substep) and ``e`` the step's
+    time average of ``max_i ||y_i^s - y_i^id||_inf`` (capped at 100). ``reward_scope="team"``
+    (default) gives every agent this reward; ``"neighbourhood"`` averages broadcasts and
+    per-agent errors over the closed neighbourhood of each agent. The step that diverges also
+    pays ``max_cycles * worst step cost`` (``core.worst_step_cost``), so a diverged episode's
+    return is below that of any episode that reaches the horizon: ending early never pays.
     ``infos[agent]`` holds the decomposition: ``broadcasts`` (this step), ``broadcasts_total``,
     ``nav_ideal_error``, ``real_nav_error``, ``error_bound_a_posteriori`` (bound (19) with the
     observed max |y| as rho_y; inf where (17) fails), ``diverged``, ``time``.
@@ -92,15 +95,31 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
     Starting State
     --------------
     ``x0`` uniform on ``[x0_low, x0_high]`` (default [-5, 5]) per agent and state, the same for
-    every layer, or ``reset(options={"x0": ...})``; every agent broadcasts at ``t = 0``.
-    Uncertainty families (``Uniform`` parameters) are drawn per episode.
+    every layer, or ``reset(options={"x0": ...})`` ((N, n), or (N,) for scalar agents; other
+    option keys are ignored with a warning); every agent broadcasts at ``t = 0``. Uncertainty
+    families (``Uniform`` parameters) are drawn per episode.
+
+    Seeding
+    -------
+    Only through ``reset(seed=...)``; ``np_random`` is the generator every draw comes from
+    (the initial state, then the uncertainty parameters). The same seed gives the same episode
+    bit for bit, and copy ``b`` of ``batched_env(num_envs=B)`` reset with ``seed`` equals this
+    environment reset with ``seed + b``.
 
     Episode End
     -----------
     Truncation at the horizon (``horizon`` seconds, default 10, or ``max_cycles`` decisions).
     Termination with ``infos[agent]["diverged"] = True`` when any state becomes non-finite or
     leaves ``|x| <= divergence_bound`` (default 1e6), which can happen when (17) fails; the
-    observation is then the last finite one. Agents are removed from ``agents`` when done.
+    observation is then the last finite one (no NaN reaches an observation or a reward).
+    Agents are removed from ``agents`` when done; stepping a finished episode raises.
+
+    Actions are validated: missing or extra agents, non-numbers, NaN/inf, values outside
+    [-1, 1] (threshold) or other than 0/1 (broadcast) raise :class:`navenv.errors.ActionError`
+    naming the agent and the value; numpy integers and floats of any width are accepted.
+
+    ``state()`` (after ``reset``) is the privileged global state in ``state_space``: every
+    layer's states, the held broadcasts and the time, clipped to ``divergence_bound``.
 
     Arguments
     ---------
@@ -117,7 +136,7 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
     * v0: initial release.
     """
 
-    metadata = {
+    metadata: ClassVar[dict] = {
         "name": "ncs_v0",
         "render_modes": list(RENDER_MODES),
         "is_parallelizable": True,
@@ -125,15 +144,16 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
     }
 
     def __init__(self, *, render_mode: str | None = None, **kwargs) -> None:
-        EzPickle.__init__(self, render_mode=render_mode, **kwargs)
+        # An instance's own copy: mutating it never changes the class or other instances.
+        self.metadata = copy.deepcopy(type(self).metadata)
+        _check_keywords(kwargs)
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise InvalidArgumentError(
                 f"render_mode: expected None or one of {RENDER_MODES}, got {render_mode!r}"
             )
         self.render_mode = render_mode
         self.core = NCSCore(1, autoreset=False, **kwargs)
-        N = self.core.N
-        self.possible_agents = [f"agent_{i}" for i in range(N)]
+        self.possible_agents = list(self.core.agent_names)
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         lo, hi = self.core.obs_bounds()
@@ -147,6 +167,7 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
         self.state_space = spaces.Box(-bound, bound, (self.core.state_dim,), dtype=np.float32)
         self.observation_layout = self.core.layout
         self._history: list = []
+        self._window = None
 
     # -- spaces --------------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Space:
@@ -159,23 +180,36 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
     def network(self):
         return self.core.network
 
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The generator of the episode's random draws (set by ``reset(seed=...)``)."""
+        return self.core._rngs[0]
+
+    @np_random.setter
+    def np_random(self, rng: np.random.Generator) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise ArgumentTypeError(f"np_random: expected a numpy Generator, got {rng!r}")
+        self.core._rngs[0] = rng
+        self.core._seeded = True
+
     # -- API -----------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs, info = self.core.reset(seed=seed, options=options)
-        self.np_random = self.core._rngs[0]
-        self.agents = list(self.possible_agents)
-        self._history = []
-        self._record(np.zeros(self.core.N, dtype=np.int64) + 1)
+        self._start_episode()
         total = info["broadcasts_total"][0]
         infos = {a: {"broadcasts_total": int(total[i])} for i, a in enumerate(self.agents)}
-        return self._dict(obs[0].astype(np.float32)), infos
+        return {a: obs[0, i] for i, a in enumerate(self.agents)}, infos
 
-    def _dict(self, arr) -> dict:
-        return {a: arr[self._index[a]] for a in self.agents}
+    def _start_episode(self) -> None:
+        self.agents = list(self.possible_agents)
+        self._history = []
+        self._record(np.ones(self.core.N, dtype=np.int64))
 
     def _actions_array(self, actions) -> np.ndarray:
         if not isinstance(actions, dict):
-            raise ActionError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
+            raise ActionError(
+                f"actions: expected a dict agent -> action, got {type(actions).__name__}"
+            )
         missing = [a for a in self.agents if a not in actions]
         extra = [a for a in actions if a not in self.agents]
         if missing or extra:
@@ -184,30 +218,28 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
                 f"action for each of {self.agents}"
             )
         out = np.zeros((1, self.core.N))
-        threshold = self.core.cfg.action_mode == "threshold"
         for a, v in actions.items():
-            arr = np.asarray(v)
-            if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number)
-                                           or arr.dtype == np.bool_):  # fmt: skip
-                raise ActionError(f"actions[{a!r}]: expected a number, got {v!r}")
+            try:
+                arr = np.asarray(v)
+            except Exception as exc:  # any failure to convert is the user's input
+                raise ActionError(f"actions[{a!r}]: expected a number, got {v!r}") from exc
+            numeric = np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_
+            if arr.dtype == object or not numeric or np.issubdtype(arr.dtype, np.complexfloating):
+                raise ActionError(f"actions[{a!r}]: expected a real number, got {v!r}")
             if arr.size != 1:
-                raise ActionError(f"actions[{a!r}]: expected a single value, got shape {arr.shape}")
-            val = float(arr.reshape(()))
-            if not threshold and np.issubdtype(arr.dtype, np.floating) and val not in (0.0, 1.0):
-                raise ActionError(f"actions[{a!r}]: broadcast mode takes 0 or 1, got {v!r}")
-            out[0, self._index[a]] = val
+                raise ActionError(
+                    f"actions[{a!r}]: expected a single value, got {v!r} of shape {arr.shape}"
+                )
+            # Range and finiteness are checked by the core, whose messages name the agent.
+            out[0, self._index[a]] = float(arr.reshape(()))
         return out
 
     def step(self, actions):
         if not self.agents:
             raise InvalidArgumentError("step called on a finished episode: call reset() first")
-        try:
-            a = self._actions_array(actions)
-            obs, rew, term, trunc, info = self.core.step(a)
-        except ActionError as exc:
-            raise ActionError(str(exc).replace("of copy 0 ", "")) from None
-        bound = self.core.error_bound(0)
+        obs, rew, term, trunc, info = self.core.step(self._actions_array(actions))
         self._record(info["broadcasts"][0])
+        bound = self.core.error_bound(0)
         agents = list(self.agents)
         infos = {}
         for a in agents:
@@ -231,6 +263,7 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
         return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
+        """The global state (float32, inside ``state_space``); needs a ``reset`` first."""
         if self.core.state is None:
             raise InvalidArgumentError("state() before reset(): call reset() first")
         return self.core.state_array()[0]
@@ -240,7 +273,8 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
         if self.render_mode is None:
             return
         core = self.core
-        y = {k: np.einsum("imn,in->im", core._C, core._view(k)[:, :, 0]) for k in ("x_id", "x_s", "x")}
+        y = {k: np.einsum("imn,in->im", core._C, core._view(k)[:, :, 0])
+             for k in ("x_id", "x_s", "x")}  # fmt: skip
         t = float(core.state.kstep[0] * core.cfg.substep)
         self._history.append((t, y, np.asarray(bcount).copy()))
 
@@ -260,37 +294,76 @@ class NCSParallelEnv(ParallelEnv, EzPickle):
         return SimpleNamespace(t=t, broadcasts=broadcasts, error=error, **layers)
 
     def render(self):
+        """``"rgb_array"``: the episode so far (outputs of every layer, broadcast ticks) as an
+        (H, W, 3) uint8 image; ``"ansi"``: a line with the time, navigator outputs and the last
+        step's broadcasts; ``"human"``: the image in a matplotlib window (returns None)."""
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without render_mode; pass render_mode=...")
             return None
         if self.render_mode == "ansi":
             if not self._history:
-                return ""
+                return "(not reset)"
             t, y, b = self._history[-1]
             ys = " ".join(f"{v:+.3f}" for v in y["x_s"].ravel())
             return f"t={t:6.3f} y_s=[{ys}] broadcasts={b.tolist()}"
         from navenv.render import trajectory_image
 
-        img = trajectory_image(self._trajectory())
+        if self._history:
+            with warnings.catch_warnings():
+                # Right after reset the history is one instant (a zero-width time axis).
+                warnings.filterwarnings("ignore", "Attempting to set identical", UserWarning)
+                img = trajectory_image(self._trajectory())
+        else:
+            img = np.full((360, 640, 3), 255, dtype=np.uint8)  # not reset yet: a blank picture
         if self.render_mode == "human":
-            from navenv.render import _pyplot
-
-            plt = _pyplot()
-            plt.imshow(img)
-            plt.axis("off")
-            plt.pause(0.001)
+            self._show(img)
             return None
         return img
 
+    def _show(self, img: np.ndarray) -> None:
+        from navenv.render import _pyplot
+
+        plt = _pyplot()
+        import matplotlib
+
+        if self._window is None:
+            fig, ax = plt.subplots()
+            ax.axis("off")
+            self._window = (fig, ax.imshow(img))
+        else:
+            self._window[1].set_data(img)
+        fig = self._window[0]
+        non_interactive = ("agg", "cairo", "pdf", "pgf", "ps", "svg", "template")
+        if matplotlib.get_backend().lower() in non_interactive:
+            fig.canvas.draw()  # headless: draw, nothing to show
+        else:
+            plt.pause(1.0 / self.metadata["render_fps"])
+
     def close(self) -> None:
         self._history = []
+        if self._window is not None:
+            from navenv.render import _pyplot
 
-    def __deepcopy__(self, memo):
-        new = type(self).__new__(type(self))
-        memo[id(self)] = new
-        for k, v in self.__dict__.items():
-            setattr(new, k, copy.deepcopy(v, memo))
-        return new
+            _pyplot().close(self._window[0])
+            self._window = None
+
+    # -- copying and pickling: the whole state (mid-episode copies continue identically) -------
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_window"] = None  # a matplotlib window is not copied
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+
+
+def _check_keywords(kwargs: dict, extra: tuple[str, ...] = ()) -> None:
+    valid = set(NCSConfig.VALID) | {"render_mode", *extra}
+    unknown = sorted(set(kwargs) - valid)
+    if unknown:
+        raise ArgumentTypeError(
+            f"unknown keyword argument(s) {unknown}; valid are {sorted(valid)}"
+        )
 
 
 def parallel_env(**kwargs) -> NCSParallelEnv:
@@ -304,32 +377,31 @@ def raw_env(**kwargs):
 
 
 def env(**kwargs):
-    """The AEC version with PettingZoo's usual wrappers (order enforcing, bounds checks)."""
+    """The AEC version with PettingZoo's usual wrappers: actions clipped to the Box
+    (threshold mode) or asserted in range (broadcast mode), and order enforcing."""
     e = raw_env(**kwargs)
-    if parallel_env_mode(kwargs) == "threshold":
+    if kwargs.get("action_mode", "threshold") == "threshold":
         e = wrappers.ClipOutOfBoundsWrapper(e)
     else:
         e = wrappers.AssertOutOfBoundsWrapper(e)
     return wrappers.OrderEnforcingWrapper(e)
 
 
-def parallel_env_mode(kwargs) -> str:
-    """The action mode that ``kwargs`` select."""
-    return kwargs.get("action_mode", "threshold")
-
-
 class NCSGymEnv(gymnasium.Env):
     """Single-agent Gymnasium view: the joint action of all agents, the team reward.
 
-    Observation ``Box`` of shape (N, D) (every agent's local observation); action
+    Observation ``Box`` of shape (N, D) (every agent's local observation, float32); action
     ``Box(-1, 1, (N,))`` in threshold mode or ``MultiBinary(N)`` in broadcast mode; reward the
-    team reward (the mean of the agents' rewards). Truncation is left to ``TimeLimit``
-    (registered with ``max_episode_steps``) and also reported by the env itself.
+    team reward (the mean of the agents' rewards); ``info`` the core's arrays for the one copy
+    ((N,) per key). Truncation at the horizon is reported by the env itself (``gymnasium.make``
+    also adds ``TimeLimit`` with ``max_episode_steps``). Seeding, validation and rendering are
+    those of :class:`NCSParallelEnv`; ``np_random`` is the generator of the episode's draws.
     """
 
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 20}
+    metadata: ClassVar[dict] = {"render_modes": list(RENDER_MODES), "render_fps": 20}
 
     def __init__(self, *, render_mode: str | None = None, **kwargs) -> None:
+        self.metadata = copy.deepcopy(type(self).metadata)
         self._par = NCSParallelEnv(render_mode=render_mode, **kwargs)
         self.render_mode = render_mode
         core = self._par.core
@@ -348,22 +420,38 @@ class NCSGymEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if seed is None and not self.core._seeded:
-            seed = int(self.np_random.integers(2**31 - 1))
         obs, info = self.core.reset(seed=seed, options=options)
-        self._par.agents = list(self._par.possible_agents)
-        return obs[0].astype(np.float32), {"broadcasts_total": info["broadcasts_total"][0]}
+        # Every random draw comes from the core's generator: make it this env's np_random.
+        self._np_random = self.core._rngs[0]
+        self._par._start_episode()
+        return obs[0], {"broadcasts_total": info["broadcasts_total"][0]}
 
     def step(self, action):
-        a = np.asarray(action)
-        if a.shape != (self.core.N,):
-            raise ActionError(f"action: expected shape ({self.core.N},), got {a.shape}")
+        if not self._par.agents:
+            raise InvalidArgumentError("step called on a finished episode: call reset() first")
+        N = self.core.N
+        try:
+            a = np.asarray(action)
+        except Exception as exc:  # any failure to convert is the user's input
+            raise ActionError(f"action: expected {N} numbers, got {action!r}") from exc
+        if a.shape != (N,):
+            raise ActionError(f"action: expected shape ({N},), got {a.shape}: {action!r}")
         obs, rew, term, trunc, info = self.core.step(a[None])
-        infos = {k: v[0] for k, v in info.items() if not k.startswith("_")}
-        return (obs[0], float(rew[0].mean()), bool(term[0, 0]), bool(trunc[0, 0]), infos)
+        par = self._par
+        par._record(info["broadcasts"][0])
+        terminated, truncated = bool(term[0, 0]), bool(trunc[0, 0])
+        if terminated or truncated:
+            par.agents = []
+        if self.render_mode == "human":
+            par.render()
+        infos = {k: v[0] for k, v in info.items()}
+        return obs[0], float(rew[0].mean()), terminated, truncated, infos
 
     def render(self):
         return self._par.render()
+
+    def close(self) -> None:
+        self._par.close()
 
 
 def gym_env(**kwargs) -> NCSGymEnv:

@@ -6,6 +6,13 @@ substep (Illinois regula falsi on the RK4 step size, to ``1e-10 dt`` in time or 
 :math:`\phi`), splits the step there, applies the broadcast and continues, so there is no
 O(dt) lag. :func:`sampled` checks a trigger only every ``h`` seconds instead (periodic
 event-triggered control). All agents broadcast at ``t = 0``, and those broadcasts count.
+
+Every trigger also states its rule as vectorised numpy (:meth:`Trigger.phi`, :meth:`Trigger.fires`
+and, for the triggers that compare the gap with a threshold, :meth:`Trigger.threshold`): the
+same formula as the compiled ``trigger_phi`` of ``navenv._kernel``, evaluated on arrays of
+signals with any leading batch shape ``(...)`` and the agents last. The policies of ``agents``
+use these, so each rule's threshold formula exists once outside the compiled kernel (and
+``tests/test_agents.py`` checks that the two agree).
 """
 
 from __future__ import annotations
@@ -53,8 +60,39 @@ def _column(value, N: int, name: str) -> np.ndarray:
     return arr
 
 
+def _time(t) -> np.ndarray:
+    """Time ``(...)`` as a float64 array with a trailing agent axis ``(..., 1)``."""
+    return np.asarray(t, dtype=np.float64)[..., None]
+
+
+def _need(value, name: str, trigger) -> np.ndarray:
+    if value is None:
+        raise InvalidArgumentError(f"{trigger!r}: phi needs the signal {name!r}")
+    return np.asarray(value, dtype=np.float64)
+
+
 class Trigger:
-    """Base class: ``kind`` for the integrator and ``params(N)`` of shape (N, k)."""
+    r"""Base class: ``kind`` for the integrator and ``params(N)`` of shape (N, k).
+
+    The numpy form of the rule, :meth:`phi`, takes keyword signals (arrays whose leading shape
+    ``(...)`` is any batch shape; ``(..., N)`` is one value per agent):
+
+    ``t`` (...,)
+        time of the check;
+    ``gap_inf`` (..., N)
+        :math:`\|y_i^s(t) - \hat y_i^s\|_\infty`, the gap to the agent's last broadcast;
+    ``last_time`` (..., N)
+        the agent's last broadcast instant (periodic);
+    ``lap_hat_inf`` (..., N)
+        :math:`\|(Lap\,\hat y^s)_i\|_\infty` from held values (state-dependent);
+    ``gap_norm2``, ``lap_y_norm2`` (...,)
+        :math:`\|\hat y^s - y^s\|_2` and :math:`\|(Lap \otimes I) y^s\|_2` stacked over the
+        agents, with ``lapnorm`` :math:`\|Lap\|_2` (centralized);
+    ``dt``
+        the substep (time-based triggers fire within ``TIME_TOL_REL * dt`` of their due time).
+
+    It returns :math:`\phi` of shape (..., N); the agent fires where :math:`\phi \ge 0`.
+    """
 
     kind: int = K.TRIG_NONE
     #: Checked only every ``every`` seconds (None: continuously, with event location).
@@ -75,6 +113,39 @@ class Trigger:
     def check(self, network) -> None:
         """Raise if this trigger cannot be used on ``network``."""
 
+    #: True for the triggers of the form ``gap_inf >= threshold`` (:meth:`threshold` defined).
+    gap_threshold: bool = False
+
+    def threshold(self, t, lap_hat_inf=None, *, N: int | None = None) -> np.ndarray:
+        r"""The gap threshold :math:`\varepsilon_i` in force at time ``t`` (..., N).
+
+        Only for gap-threshold triggers (``gap_threshold`` True); ``N`` gives the agent axis
+        when no per-agent signal fixes it."""
+        raise InvalidArgumentError(
+            f"{self!r} does not compare the gap with a threshold, so it has no threshold"
+        )
+
+    def phi(self, *, t, gap_inf=None, last_time=None, lap_hat_inf=None, gap_norm2=None,
+            lap_y_norm2=None, lapnorm: float = 1.0, dt: float = 1e-3, N: int | None = None):
+        """The trigger function (..., N) at time ``t`` (numpy form of ``_kernel.trigger_phi``).
+
+        ``N`` gives the agent axis for the triggers that read no per-agent signal."""
+        shape = self._agent_shape(t, gap_inf, last_time, lap_hat_inf, N)
+        return np.full(shape, -1.0)
+
+    def fires(self, **signals) -> np.ndarray:
+        """Boolean (..., N): where :meth:`phi` is ``>= 0``."""
+        return self.phi(**signals) >= 0.0
+
+    @staticmethod
+    def _agent_shape(t, gap_inf, last_time, lap_hat_inf, N) -> tuple:
+        for v in (gap_inf, last_time, lap_hat_inf):
+            if v is not None:
+                return np.shape(v)
+        if N is None:
+            raise InvalidArgumentError("phi: give a per-agent signal or N")
+        return (*np.shape(t), int(N))
+
 
 class Never(Trigger):
     """Only the broadcasts at ``t = 0`` (the navigators then run open loop)."""
@@ -93,6 +164,13 @@ class Periodic(Trigger):
 
     def params(self, N):
         return _column(self.period, N, "period")[:, None].copy()
+
+    def phi(self, *, t, last_time=None, dt: float = 1e-3, **_):
+        # Due at the next multiple of the period after the last broadcast (as in the kernel).
+        last = _need(last_time, "last_time", self)
+        T = self.period
+        due = (np.floor(last / T + 0.5) + 1.0) * T
+        return _time(t) - due + K.TIME_TOL_REL * dt
 
     def __repr__(self):
         return f"Periodic({self.period})"
@@ -115,8 +193,19 @@ class Event(Trigger):
                 "does not have yet; leave eps_low=None"
             )
 
+    gap_threshold = True
+
     def params(self, N):
         return _column(self.eps, N, "eps")[:, None].copy()
+
+    def threshold(self, t, lap_hat_inf=None, *, N=None):
+        eps = np.asarray(self.eps, dtype=np.float64)
+        shape = self._agent_shape(t, None, None, lap_hat_inf, N if N is not None else eps.size)
+        return np.broadcast_to(eps, shape).copy()
+
+    def phi(self, *, t, gap_inf=None, lap_hat_inf=None, **_):
+        gap = _need(gap_inf, "gap_inf", self)
+        return gap - self.threshold(t, lap_hat_inf, N=gap.shape[-1])
 
     def __repr__(self):
         return f"Event({self.eps!r})"
@@ -135,8 +224,19 @@ class DecayingEvent(Trigger):
         self.c1 = _positive(c1, "c1", allow_zero=True)
         self.alpha = _positive(alpha, "alpha", allow_zero=True)
 
+    gap_threshold = True
+
     def params(self, N):
         return np.tile([self.c0, self.c1, self.alpha], (N, 1)).astype(np.float64)
+
+    def threshold(self, t, lap_hat_inf=None, *, N=None):
+        shape = self._agent_shape(t, None, None, lap_hat_inf, N)
+        eps = self.c0 + self.c1 * np.exp(-self.alpha * _time(t))
+        return np.broadcast_to(eps, shape).copy()
+
+    def phi(self, *, t, gap_inf=None, **_):
+        gap = _need(gap_inf, "gap_inf", self)
+        return gap - self.threshold(t, N=gap.shape[-1])
 
     def __repr__(self):
         return f"DecayingEvent({self.c0}, {self.c1}, {self.alpha})"
@@ -156,8 +256,18 @@ class StateEvent(Trigger):
         self.eps0 = _positive(eps0, "eps0")
         self.sigma = _positive(sigma, "sigma", allow_zero=True)
 
+    gap_threshold = True
+
     def params(self, N):
         return np.tile([self.eps0, self.sigma], (N, 1)).astype(np.float64)
+
+    def threshold(self, t, lap_hat_inf=None, *, N=None):
+        lap = _need(lap_hat_inf, "lap_hat_inf", self)
+        return self.eps0 + self.sigma * lap
+
+    def phi(self, *, t, gap_inf=None, lap_hat_inf=None, **_):
+        gap = _need(gap_inf, "gap_inf", self)
+        return gap - self.threshold(t, lap_hat_inf)
 
     def __repr__(self):
         return f"StateEvent({self.eps0}, {self.sigma})"
@@ -178,6 +288,15 @@ class Centralized(Trigger):
 
     def params(self, N):
         return np.full((N, 1), self.sigma)
+
+    def phi(self, *, t, gap_norm2=None, lap_y_norm2=None, lapnorm: float = 1.0, N=None,
+            gap_inf=None, **_):
+        # One value for all agents; -1 while the gap is zero (never at every substep).
+        gap2 = _need(gap_norm2, "gap_norm2", self)
+        lap2 = _need(lap_y_norm2, "lap_y_norm2", self)
+        val = np.where(gap2 > 0.0, gap2 - self.sigma * lap2 / lapnorm, -1.0)
+        shape = self._agent_shape(t, gap_inf, None, None, N)
+        return np.broadcast_to(val[..., None], shape).copy()
 
     def check(self, network):
         if network.graph.directed:
@@ -205,6 +324,16 @@ class _Sampled(Trigger):
 
     def check(self, network):
         self.inner.check(network)
+
+    @property
+    def gap_threshold(self):
+        return self.inner.gap_threshold
+
+    def threshold(self, t, lap_hat_inf=None, *, N=None):
+        return self.inner.threshold(t, lap_hat_inf, N=N)
+
+    def phi(self, **signals):
+        return self.inner.phi(**signals)
 
     def __repr__(self):
         return f"sampled({self.inner!r}, {self.every})"

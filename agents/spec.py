@@ -1,0 +1,146 @@
+"""Policy names: one string per policy, as the evaluation tool and scripts write them.
+
+Grammar (numbers in Python float syntax)::
+
+    event:EPS                 EventTrigger(EPS)                paper's trigger, e.g. event:0.4
+                                                               (event:E1,..,EN: one per agent)
+    decaying:C0,C1,ALPHA      DecayingTrigger(C0, C1, ALPHA)   eps(t) = C0 + C1 exp(-ALPHA t)
+    state:EPS0,SIGMA          StateTrigger(EPS0, SIGMA)        eps_i = EPS0 + SIGMA |(Lap yhat)_i|
+    periodic:T                Periodic(T)                      broadcast every T seconds
+    centralized:SIGMA         Centralized(SIGMA)               Dimarogonas-Johansson (global state)
+    always                    Always()                         every decision instant
+    never                     Never()                          only the t = 0 broadcasts
+    random:P                  Random(P)                        probability P per decision instant
+    sb3:PATH                  SB3Policy.load(PATH)             a trained stable-baselines3 model
+
+Sweeps (``FAMILY:LO..HI:COUNT[,P2,...]``) evaluate an analytic family at ``COUNT`` log-spaced
+values of its *first* parameter between ``LO`` and ``HI``; the other parameters of a
+multi-parameter family follow the count, e.g. ``event:0.05..1.0:12``,
+``decaying:0.02..0.5:8,1.0,0.5`` (c0 swept, c1 = 1, alpha = 0.5), ``state:0.02..0.5:8,0.2``
+(eps0 swept, sigma = 0.2). Every grid point is named like a single policy
+(``decaying:0.02,1,0.5``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.base import Policy
+from agents.baselines import (
+    Always,
+    Centralized,
+    DecayingTrigger,
+    EventTrigger,
+    Never,
+    Periodic,
+    Random,
+    StateTrigger,
+)
+from navenv.errors import InvalidArgumentError, UnknownNameError
+
+__all__ = ["ANALYTIC_FAMILIES", "GRAMMAR", "make_policy", "parse_sweep", "sweep_names"]
+
+#: Family name -> (class, number of parameters).
+ANALYTIC_FAMILIES = {
+    "event": (EventTrigger, 1),
+    "decaying": (DecayingTrigger, 3),
+    "state": (StateTrigger, 2),
+    "periodic": (Periodic, 1),
+    "centralized": (Centralized, 1),
+    "random": (Random, 1),
+    "always": (Always, 0),
+    "never": (Never, 0),
+}
+
+#: The grammar table of the module docstring (for ``--help`` and error messages).
+GRAMMAR = (__doc__.split("Grammar (numbers in Python float syntax)::", 1)[1]
+           .split("\n\nSweeps", 1)[0].strip("\n"))
+
+
+def _numbers(text: str, spec: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InvalidArgumentError(
+            f"policy {spec!r}: parameters must be comma-separated numbers, got {text!r}"
+        ) from None
+
+
+def make_policy(spec) -> Policy:
+    """The policy named ``spec`` (see the module docstring); a :class:`Policy` is returned as
+    is. The policy's ``name`` is ``spec`` as given."""
+    if isinstance(spec, Policy):
+        return spec
+    if not isinstance(spec, str) or not spec:
+        raise InvalidArgumentError(f"policy: expected a policy name such as 'event:0.4', got "
+                                   f"{spec!r}")  # fmt: skip
+    family, _, rest = spec.partition(":")
+    family = family.strip().lower()
+    if family == "sb3":
+        if not rest:
+            raise InvalidArgumentError("policy 'sb3:PATH': give the path of the saved model")
+        from agents.sb3 import SB3Policy
+
+        policy = SB3Policy.load(rest)
+    elif family in ANALYTIC_FAMILIES:
+        cls, nparams = ANALYTIC_FAMILIES[family]
+        values = _numbers(rest, spec) if rest else []
+        if family == "event" and len(values) > 1:
+            values = [values]  # one threshold per agent: event:0.1,0.2,0.3,0.4
+        if len(values) != nparams:
+            form = {0: family, 1: f"{family}:X", 2: f"{family}:X,Y", 3: f"{family}:X,Y,Z"}
+            raise InvalidArgumentError(
+                f"policy {spec!r}: {family} takes {nparams} parameter(s) ({form[nparams]})"
+            )
+        policy = cls(*values)
+    else:
+        raise UnknownNameError(
+            f"policy {spec!r}: unknown family {family!r}; valid are "
+            f"{[*ANALYTIC_FAMILIES, 'sb3']}\n{GRAMMAR}"
+        )
+    policy.name = spec
+    return policy
+
+
+def parse_sweep(spec: str) -> tuple[str, np.ndarray, tuple[float, ...]]:
+    """``FAMILY:LO..HI:COUNT[,P2,...]`` -> (family, log-spaced values, other parameters)."""
+    parts = spec.split(":")
+    if len(parts) != 3 or ".." not in parts[1]:
+        raise InvalidArgumentError(
+            f"sweep {spec!r}: expected FAMILY:LO..HI:COUNT[,P2,...] such as event:0.05..1.0:12"
+        )
+    family, span, tail = parts[0].strip().lower(), parts[1], parts[2]
+    if family not in ANALYTIC_FAMILIES or ANALYTIC_FAMILIES[family][1] == 0:
+        swept = [f for f, (_, k) in ANALYTIC_FAMILIES.items() if k]
+        raise InvalidArgumentError(f"sweep {spec!r}: the family must be one of {swept}")
+    lo_s, hi_s = span.split("..", 1)
+    try:
+        lo, hi = float(lo_s), float(hi_s)
+        count_s, *rest = tail.split(",")
+        count = int(count_s)
+        others = tuple(float(v) for v in rest)
+    except ValueError:
+        raise InvalidArgumentError(
+            f"sweep {spec!r}: LO and HI must be numbers, COUNT an integer"
+        ) from None
+    if not (0 < lo and 0 < hi) or count < 1:
+        raise InvalidArgumentError(f"sweep {spec!r}: need 0 < LO, 0 < HI and COUNT >= 1")
+    nparams = ANALYTIC_FAMILIES[family][1]
+    if len(others) != nparams - 1:
+        raise InvalidArgumentError(
+            f"sweep {spec!r}: {family} has {nparams} parameters; give the {nparams - 1} fixed "
+            "one(s) after COUNT, e.g. decaying:0.02..0.5:8,1.0,0.5"
+        )
+    values = np.geomspace(lo, hi, count) if count > 1 else np.array([lo])
+    return family, values, others
+
+
+def sweep_names(spec: str) -> list[str]:
+    """Policy names of the grid points of sweep ``spec`` (unique, in grid order)."""
+    family, values, others = parse_sweep(spec)
+    for digits in (4, 6, 8, 12, 17):
+        names = [f"{family}:" + ",".join(f"{v:.{digits}g}" for v in (x, *others))
+                 for x in values]  # fmt: skip
+        if len(set(names)) == len(names):
+            return names
+    raise InvalidArgumentError(f"sweep {spec!r}: grid points are not distinct")

@@ -1,0 +1,758 @@
+"""Evaluate broadcast policies on the same seeded episodes, and compare them with the envelope.
+
+``python -m train.evaluate POLICY [POLICY ...] --episodes K --seed S --json PATH``
+
+Every policy runs the same K episodes: all K in one batched core
+(``NCSCore(num_envs=K, autoreset=False)``) reset with ``seed=S``, so episode ``b`` draws its
+initial state and uncertainty from ``default_rng(S + b)`` for every policy (common random
+numbers: differences between policies are paired). The default seed is
+``EVAL_SEED = 10**6``: evaluation seeds start at 10**6 and training uses seeds below it, so the
+evaluation episodes are held out.
+
+Per policy (means over episodes, each with a 95% t-interval ``*_ci95``):
+
+- ``broadcast_rate``: broadcasts per agent per second, the N broadcasts at t = 0 included;
+- ``nav_ideal_error_mean`` / ``real_nav_error_mean``: time average of
+  ``max_i ||y_i^s - y_i^id||_inf`` (navigator-ideal, the price of communication) and of
+  ``max_i ||y_i - y_i^s||_inf`` (real-navigator, the price of uncertainty);
+- ``nav_ideal_error_max`` / ``real_nav_error_max``: the episode's maximum of the same signals
+  (mean over episodes; ``*_max_worst`` is the maximum over episodes), taken over the step means
+  and the values at the decision instants (the env reports no substep maximum);
+- ``nav_ideal_error_transient`` (t < 2 s, ``--transient``) and ``nav_ideal_error_steady``
+  (t >= 2 s) time averages, and ``nav_ideal_error_steady_max``;
+- ``return_mean``: the episode return (mean over agents), at the env's reward weights;
+- ``diverged_fraction``, ``action_mode``, ``seconds`` and ``per_episode`` arrays.
+
+A diverged episode counts over the time it ran (its rate and time averages use its own
+duration; the env caps each step's error at 100); the diverged fraction says how many there are.
+
+Sweeps ``--sweep FAMILY:LO..HI:COUNT[,P2,...]`` evaluate an analytic family on a log-spaced grid
+of its first parameter (the others given after COUNT). With sweeps, the tool prints the lower
+envelope of all swept curves (each curve piecewise linear in log-rate between rate-adjacent
+grid points; the envelope is their pointwise minimum), and for every other policy its paired
+difference to the envelope at the policy's broadcast rate: per episode, the policy's error
+minus the envelope curve's error interpolated between the two bracketing grid points, with a
+95% t-interval. ``--plot PATH`` draws the Pareto plot.
+
+Action modes: ``--action-mode auto`` (default) runs each policy in its preferred mode (the
+gap-threshold rules event, decaying and state in threshold mode, the others in broadcast mode,
+a trained model in the mode of its action space); a ``@MODE`` suffix on a policy or a sweep
+(``event:0.2@broadcast``, ``event:0.05..1:12@broadcast``) chooses it for that one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import inspect
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents.base import Binding, Policy
+from agents.spec import GRAMMAR, make_policy, parse_sweep, sweep_names
+from navenv.env_core import ACTION_MODES, NCSCore
+from navenv.errors import InvalidArgumentError
+
+__all__ = [
+    "EVAL_SEED",
+    "TRAIN_SEED_LIMIT",
+    "Envelope",
+    "envelope",
+    "evaluate",
+    "format_table",
+    "main",
+    "pareto_plot",
+    "write_csv",
+    "write_json",
+]
+
+#: First evaluation seed; training seeds stay below ``TRAIN_SEED_LIMIT`` (held-out episodes).
+EVAL_SEED = 10**6
+TRAIN_SEED_LIMIT = EVAL_SEED
+#: Transient part of the navigator-ideal error: t < TRANSIENT seconds.
+TRANSIENT = 2.0
+
+_MEANS = (
+    "broadcast_rate", "nav_ideal_error_mean", "nav_ideal_error_max", "real_nav_error_mean",
+    "real_nav_error_max", "return_mean", "nav_ideal_error_transient", "nav_ideal_error_steady",
+    "nav_ideal_error_steady_max",
+)  # fmt: skip
+
+
+# -- statistics -------------------------------------------------------------------------------
+def mean_ci(x, level: float = 0.95) -> tuple[float, list[float]]:
+    """Mean of the finite values of ``x`` and its t-interval (NaN when under two values)."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return math.nan, [math.nan, math.nan]
+    m = float(x.mean())
+    if x.size < 2:
+        return m, [math.nan, math.nan]
+    from scipy.stats import t as student
+
+    half = float(student.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
+    return m, [m - half, m + half]
+
+
+# -- running one policy -----------------------------------------------------------------------
+def _split_mode(spec: str) -> tuple[str, str | None]:
+    head, sep, tail = spec.rpartition("@")
+    if sep and tail in ACTION_MODES:
+        return head, tail
+    return spec, None
+
+
+def _decision_errors(binding: Binding, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``max_i ||y_s - y_id||_inf`` and ``max_i ||y - y_s||_inf`` (B,) from the global state."""
+    N = binding.N
+    lay = binding.state_block
+    d = lay["size"].stop
+    X = np.asarray(state[:, : N * d], dtype=np.float64).reshape(-1, N, d)
+    y = {k: np.einsum("imn,bin->bim", binding.C, X[:, :, lay[k]]) for k in ("x_id", "x_s", "x")}
+    nav = np.abs(y["x_s"] - y["x_id"]).max(axis=(1, 2))
+    real = np.abs(y["x"] - y["x_s"]).max(axis=(1, 2))
+    return nav, real
+
+
+def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float = TRANSIENT,
+                 progress=None) -> dict:
+    """Run ``policy`` on every copy of ``core`` (one episode each, reset with ``seed``);
+    returns per-episode arrays."""
+    policy.bind(core)
+    policy.reset(seed)
+    cfg = core.cfg
+    B, N, S, dp = core.B, core.N, cfg.max_cycles, cfg.decision_period
+    obs, info = core.reset(seed=seed)
+    binding = policy.binding
+    nav0, real0 = _decision_errors(binding, core.state_array())
+    e_nav = np.full((B, S), np.nan)
+    e_real = np.full((B, S), np.nan)
+    ret = np.zeros(B)
+    max_nav, max_real = nav0, real0
+    totals = info["broadcasts_total"].sum(axis=1).astype(np.float64)
+    steps = np.zeros(B, dtype=np.int64)
+    diverged = np.zeros(B, dtype=bool)
+    done = np.zeros(B, dtype=bool)
+    for k in range(S):
+        state = core.state_array() if policy.needs_state else None
+        obs, rew, term, trunc, info = core.step(policy.act(obs, state=state))
+        live = ~done
+        e_nav[live, k] = info["nav_ideal_error"][live, 0]
+        e_real[live, k] = info["real_nav_error"][live, 0]
+        ret[live] += np.asarray(rew, dtype=np.float64)[live].mean(axis=1)
+        nav_k, real_k = _decision_errors(binding, core.state_array())
+        if "nav_ideal_error_max" in info:  # a substep maximum, where the env reports one
+            nav_k = np.maximum(nav_k, info["nav_ideal_error_max"][:, 0])
+        if "real_nav_error_max" in info:
+            real_k = np.maximum(real_k, info["real_nav_error_max"][:, 0])
+        max_nav = np.where(live, np.maximum(max_nav, np.maximum(nav_k, e_nav[:, k])), max_nav)
+        max_real = np.where(live, np.maximum(max_real, np.maximum(real_k, e_real[:, k])),
+                            max_real)  # fmt: skip
+        totals[live] = info["broadcasts_total"][live].sum(axis=1)
+        steps[live] += 1
+        diverged |= live & np.asarray(info["diverged"])[:, 0]
+        done |= term[:, 0] | trunc[:, 0]
+        if progress is not None:
+            progress(1)
+        if done.all():
+            if progress is not None:
+                progress(S - k - 1)
+            break
+    t_start = np.arange(S) * dp
+    tr = t_start < transient - 1e-9 * dp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        def window(mask):
+            vals = np.where(mask[None, :], e_nav, np.nan)
+            cnt = np.isfinite(vals).sum(axis=1)
+            return np.where(cnt > 0, np.nansum(vals, axis=1) / np.maximum(cnt, 1), np.nan)
+
+        steady = np.where(~tr[None, :], e_nav, np.nan)
+        steady_max = np.where(np.isfinite(steady).any(axis=1),
+                              np.nanmax(np.where(np.isfinite(steady), steady, -np.inf), axis=1),
+                              np.nan)  # fmt: skip
+        duration = steps * dp
+        return {
+            "broadcast_rate": totals / (N * np.maximum(duration, dp)),
+            "broadcasts": totals,
+            "nav_ideal_error_mean": np.nanmean(e_nav, axis=1),
+            "nav_ideal_error_max": max_nav,
+            "real_nav_error_mean": np.nanmean(e_real, axis=1),
+            "real_nav_error_max": max_real,
+            "return_mean": ret,
+            "nav_ideal_error_transient": window(tr),
+            "nav_ideal_error_steady": window(~tr),
+            "nav_ideal_error_steady_max": steady_max,
+            "diverged": diverged.astype(np.float64),
+            "duration": duration.astype(np.float64),
+        }
+
+
+def summarize(per_episode: dict) -> dict:
+    """Means with 95% intervals (and the worst maxima, the diverged fraction)."""
+    out: dict = {}
+    for key in _MEANS:
+        m, ci = mean_ci(per_episode[key])
+        out[key] = m
+        out[key + "_ci95"] = ci
+    out["nav_ideal_error_max_worst"] = float(np.nanmax(per_episode["nav_ideal_error_max"]))
+    out["real_nav_error_max_worst"] = float(np.nanmax(per_episode["real_nav_error_max"]))
+    out["diverged_fraction"] = float(np.mean(per_episode["diverged"]))
+    return out
+
+
+class _Progress:
+    """tqdm when installed (and enabled), else a line per policy on stderr."""
+
+    def __init__(self, total: int, enabled: bool | None) -> None:
+        self.bar = None
+        self.enabled = enabled if enabled is not None else sys.stderr.isatty()
+        if not self.enabled:
+            return
+        try:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, unit="step", file=sys.stderr, dynamic_ncols=True)
+        except ImportError:
+            self.bar = None
+
+    def start(self, name: str, k: int, n: int) -> None:
+        if self.bar is not None:
+            self.bar.set_description(name[:40])
+        elif self.enabled:
+            print(f"[{k}/{n}] {name} ...", file=sys.stderr, flush=True)
+
+    def update(self, steps: int) -> None:
+        if self.bar is not None and steps:
+            self.bar.update(steps)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
+             action_mode: str = "auto", transient: float = TRANSIENT, threads: int = 1,
+             progress: bool | None = False, **env_kwargs) -> dict:
+    """Evaluate ``policies`` (names of the grammar, or :class:`Policy` objects) and the grid
+    points of ``sweeps`` over the same ``episodes`` seeded episodes.
+
+    ``env_kwargs`` go to :class:`navenv.env_core.NCSCore` (``scenario``, ``comm_cost``, ...;
+    not ``action_mode``, which is chosen per policy: ``"auto"`` takes each policy's preferred
+    mode, a ``@MODE`` suffix on a name overrides it). Returns ``{name: result}`` in order,
+    sweep points after the policies, each result holding the module docstring's metrics and
+    ``per_episode`` arrays (numpy); the non-sweep policies get ``envelope_difference`` when
+    there are sweeps.
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
+        raise InvalidArgumentError(f"episodes: expected a positive int, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InvalidArgumentError(f"seed: expected a non-negative int, got {seed!r}")
+    if action_mode not in ("auto", *ACTION_MODES):
+        raise InvalidArgumentError(
+            f"action_mode: expected 'auto' or one of {ACTION_MODES}, got {action_mode!r}"
+        )
+    if "action_mode" in env_kwargs:
+        raise InvalidArgumentError("pass action_mode as evaluate(action_mode=...)")
+    if isinstance(policies, str | Policy):
+        policies = [policies]
+    if isinstance(sweeps, str):
+        sweeps = [sweeps]
+    # (name, policy, mode, sweep spec) for every evaluation.
+    jobs: list[tuple[str, Policy, str | None, str | None]] = []
+    seen: dict[str, int] = {}
+    for spec in policies:
+        if isinstance(spec, Policy):
+            name, pol, mode = spec.name, spec, None
+        else:
+            base, mode = _split_mode(spec)
+            pol, name = make_policy(base), spec
+        if name in seen:
+            raise InvalidArgumentError(f"policy {name!r} is given twice")
+        seen[name] = len(jobs)
+        jobs.append((name, pol, mode, None))
+    for sw in sweeps:
+        base, mode = _split_mode(sw)
+        for pname in sweep_names(base):
+            name = pname + (f"@{mode}" if mode else "")
+            if name in seen:  # a positional policy that is also a grid point: run it once
+                j = seen[name]
+                jobs[j] = (*jobs[j][:3], sw)
+                continue
+            seen[name] = len(jobs)
+            jobs.append((name, make_policy(pname), mode, sw))
+    cores: dict[str, NCSCore] = {}
+
+    def core_for(mode: str) -> NCSCore:
+        if mode not in cores:
+            cores[mode] = NCSCore(episodes, autoreset=False, threads=threads, action_mode=mode,
+                                  **env_kwargs)  # fmt: skip
+        return cores[mode]
+
+    # Check every binding before the long run starts.
+    modes = []
+    for _name, pol, mode, _ in jobs:
+        chosen = mode or (action_mode if action_mode != "auto" else pol.default_mode)
+        pol.bind(core_for(chosen))
+        modes.append(chosen)
+    any_core = next(iter(cores.values()))
+    bar = _Progress(len(jobs) * any_core.cfg.max_cycles, progress)
+    results: dict = {}
+    scalar = str | int | float | bool | type(None)
+    env_meta = {k: v for k, v in env_kwargs.items()
+                if isinstance(v, scalar) or (isinstance(v, dict) and all(
+                    isinstance(x, scalar) for x in v.values()))}  # fmt: skip
+    try:
+        for k, ((name, pol, _, sw), mode) in enumerate(zip(jobs, modes, strict=True)):
+            bar.start(name, k + 1, len(jobs))
+            t0 = time.perf_counter()
+            per = run_episodes(pol, core_for(mode), seed, transient=transient,
+                               progress=bar.update)  # fmt: skip
+            res = {
+                "policy": name, "family": getattr(pol, "family", type(pol).__name__),
+                "params": list(getattr(pol, "params", ())), "action_mode": mode,
+                "needs_state": bool(pol.needs_state), "episodes": int(episodes),
+                "seed": int(seed), "sweep": sw, **summarize(per),
+                "seconds": time.perf_counter() - t0, "env": env_meta, "per_episode": per,
+            }  # fmt: skip
+            results[name] = res
+    finally:
+        bar.close()
+    if sweeps:
+        env = envelope(results)
+        positional = {n for n, *_ in jobs[: len(policies)]}
+        for name, res in results.items():
+            if name in positional:
+                res["envelope_difference"] = env.paired_difference(res)
+    return results
+
+
+# -- the envelope -----------------------------------------------------------------------------
+@dataclass
+class _Curve:
+    label: str
+    names: list[str]
+    rates: np.ndarray  # (P,) increasing
+    errors: np.ndarray  # (P,) mean error
+    per_episode: np.ndarray  # (P, K)
+
+    def covers(self, rate: float) -> bool:
+        return self.rates[0] * (1 - 1e-12) <= rate <= self.rates[-1] * (1 + 1e-12)
+
+    def bracket(self, rate: float) -> tuple[int, int, float]:
+        """Indices ``j <= k`` of the grid points around ``rate`` and the weight of ``k``."""
+        if len(self.rates) == 1:
+            return 0, 0, 0.0
+        k = int(np.searchsorted(self.rates, rate))
+        k = min(max(k, 1), len(self.rates) - 1)
+        j = k - 1
+        lj, lk = math.log(self.rates[j]), math.log(self.rates[k])
+        w = 0.0 if lk == lj else (math.log(rate) - lj) / (lk - lj)
+        return j, k, float(min(max(w, 0.0), 1.0))
+
+    def at(self, rate: float) -> float:
+        j, k, w = self.bracket(rate)
+        return float((1 - w) * self.errors[j] + w * self.errors[k])
+
+
+@dataclass
+class Envelope:
+    """Lower envelope of swept curves of (broadcast rate, error) (see the module docstring)."""
+
+    curves: list[_Curve]
+    metric: str = "nav_ideal_error_mean"
+    _points: list = field(default_factory=list)
+
+    def at(self, rate: float) -> tuple[float, _Curve | None]:
+        """Envelope error at ``rate`` and the curve that attains it (NaN, None outside)."""
+        best, arg = math.nan, None
+        for c in self.curves:
+            if c.covers(rate):
+                v = c.at(rate)
+                if arg is None or v < best:
+                    best, arg = v, c
+        return best, arg
+
+    @property
+    def rate_range(self) -> tuple[float, float]:
+        if not self.curves:
+            return math.nan, math.nan
+        return (min(float(c.rates[0]) for c in self.curves),
+                max(float(c.rates[-1]) for c in self.curves))  # fmt: skip
+
+    def points(self) -> list[dict]:
+        """The grid points that lie on the envelope, in order of broadcast rate."""
+        out = []
+        for c in self.curves:
+            for name, r, e in zip(c.names, c.rates, c.errors, strict=True):
+                env, _ = self.at(float(r))
+                if e <= env + 1e-12 * max(1.0, abs(env)):
+                    out.append({"policy": name, "sweep": c.label, "broadcast_rate": float(r),
+                                self.metric: float(e)})  # fmt: skip
+        return sorted(out, key=lambda p: p["broadcast_rate"])
+
+    def paired_difference(self, result: dict) -> dict:
+        """``result``'s error minus the envelope's at its broadcast rate, paired per episode."""
+        rate = float(result["broadcast_rate"])
+        env_mean, curve = self.at(rate)
+        if curve is None:
+            lo, hi = self.rate_range
+            return {"mean": None, "ci95": [None, None], "broadcast_rate": rate,
+                    "reason": f"broadcast rate {rate:.4g} outside the envelope's range "
+                              f"[{lo:.4g}, {hi:.4g}]"}  # fmt: skip
+        j, k, w = curve.bracket(rate)
+        env_ep = (1 - w) * curve.per_episode[j] + w * curve.per_episode[k]
+        own = np.asarray(result["per_episode"][self.metric], dtype=np.float64)
+        if own.shape != env_ep.shape:
+            raise InvalidArgumentError(
+                f"paired difference: {result.get('policy')!r} has {own.size} episodes, the "
+                f"envelope {env_ep.size}; evaluate them on the same episodes"
+            )
+        m, ci = mean_ci(own - env_ep)
+        return {"mean": m, "ci95": ci, "broadcast_rate": rate, "envelope_error": env_mean,
+                "relative": m / env_mean if env_mean else math.nan, "sweep": curve.label,
+                "between": [curve.names[j], curve.names[k]], "weight": w}  # fmt: skip
+
+
+def envelope(results: dict, names=None, *, metric: str = "nav_ideal_error_mean") -> Envelope:
+    """The lower envelope of the swept curves in ``results`` (from :func:`evaluate`).
+
+    Curves are grouped by each result's ``sweep``; ``names`` (an iterable of names, or a dict
+    curve label -> names) selects the points instead. Along each curve the grid points are
+    sorted by broadcast rate (of equal rates the lower error is kept) and joined linearly in
+    log-rate; the envelope is the pointwise minimum of the curves.
+    """
+    groups: dict[str, list[str]] = {}
+    if names is None:
+        for n, r in results.items():
+            if r.get("sweep"):
+                groups.setdefault(r["sweep"], []).append(n)
+    elif isinstance(names, dict):
+        groups = {k: list(v) for k, v in names.items()}
+    else:
+        groups = {"envelope": list(names)}
+    curves = []
+    for label, members in groups.items():
+        rows = sorted(((float(results[n]["broadcast_rate"]), float(results[n][metric]), n)
+                       for n in members), key=lambda r: (r[0], r[1]))  # fmt: skip
+        kept = []
+        for r in rows:
+            if kept and r[0] <= kept[-1][0] * (1 + 1e-12):
+                continue  # same rate: the first (lowest error) stays
+            kept.append(r)
+        if not kept or kept[0][0] <= 0:
+            kept = [r for r in kept if r[0] > 0]
+        if not kept:
+            continue
+        curves.append(_Curve(
+            label, [n for *_, n in kept], np.array([r[0] for r in kept]),
+            np.array([r[1] for r in kept]),
+            np.stack([np.asarray(results[n]["per_episode"][metric], dtype=np.float64)
+                      for *_, n in kept]),
+        ))  # fmt: skip
+    return Envelope(curves, metric)
+
+
+# -- output -----------------------------------------------------------------------------------
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return [_jsonable(x) for x in v.tolist()]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_json(results: dict, path, env: Envelope | None = None) -> None:
+    """``{name: result}`` (per-episode arrays as lists, NaN as null); with an envelope, the key
+    ``"_envelope"`` (keys starting with ``_`` are never policy names) holds its points."""
+    out = {name: _jsonable(r) for name, r in results.items()}
+    if env is not None:
+        out["_envelope"] = _jsonable({"metric": env.metric, "points": env.points(),
+                                      "curves": {c.label: c.names for c in env.curves}})
+    Path(path).write_text(json.dumps(out, indent=2))
+
+
+def write_csv(results: dict, path) -> None:
+    """One row per policy: the scalar metrics, intervals as ``_lo`` / ``_hi`` columns."""
+    rows = []
+    for name, r in results.items():
+        row = {"policy": name, "action_mode": r["action_mode"], "sweep": r.get("sweep") or ""}
+        for key in _MEANS:
+            row[key] = r[key]
+            row[key + "_lo"], row[key + "_hi"] = r[key + "_ci95"]
+        for key in ("nav_ideal_error_max_worst", "real_nav_error_max_worst",
+                    "diverged_fraction", "episodes", "seed", "seconds"):  # fmt: skip
+            row[key] = r[key]
+        d = r.get("envelope_difference") or {}
+        row["envelope_difference"] = d.get("mean")
+        ci = d.get("ci95") or [None, None]
+        row["envelope_difference_lo"], row["envelope_difference_hi"] = ci
+        rows.append(row)
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["policy"])
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _pm(r: dict, key: str, digits: int = 4) -> str:
+    m, (lo, hi) = r[key], r[key + "_ci95"]
+    if m is None or not math.isfinite(m):
+        return "-"
+    if lo is None or not math.isfinite(lo):
+        return f"{m:.{digits}g}"
+    return f"{m:.{digits}g}±{(hi - lo) / 2:.2g}"
+
+
+def format_table(results: dict) -> str:
+    """A readable table of the metrics (mean ± half-width of the 95% interval)."""
+    cols = [("policy", None), ("mode", None), ("bcast/agent/s", "broadcast_rate"),
+            ("nav-ideal mean", "nav_ideal_error_mean"), ("nav-ideal max", "nav_ideal_error_max"),
+            ("real-nav mean", "real_nav_error_mean"), ("real-nav max", "real_nav_error_max"),
+            ("return", "return_mean"), ("transient", "nav_ideal_error_transient"),
+            ("steady", "nav_ideal_error_steady"), ("div", None)]  # fmt: skip
+    rows = []
+    for name, r in results.items():
+        row = [name, r["action_mode"]]
+        row += [_pm(r, key) for _, key in cols[2:-1]]
+        row.append(f"{r['diverged_fraction']:.2f}")
+        rows.append(row)
+    widths = [max(len(h), *(len(row[k]) for row in rows)) for k, (h, _) in enumerate(cols)]
+    line = "  ".join(h.ljust(w) if k < 2 else h.rjust(w)
+                     for k, ((h, _), w) in enumerate(zip(cols, widths, strict=True)))  # fmt: skip
+    out = [line, "-" * len(line)]
+    for row in rows:
+        cells = zip(row, widths, strict=True)
+        out.append("  ".join(v.ljust(w) if k < 2 else v.rjust(w) for k, (v, w) in enumerate(cells)))
+    return "\n".join(out)
+
+
+def format_envelope(results: dict, env: Envelope) -> str:
+    lines = [f"Lower envelope of the analytic sweeps ({env.metric}, interpolated in log-rate):"]
+    for p in env.points():
+        lines.append(f"  {p['policy']:<34} rate {p['broadcast_rate']:8.4g}  "
+                     f"error {p[env.metric]:.4g}   [{p['sweep']}]")  # fmt: skip
+    diffs = [(n, r["envelope_difference"]) for n, r in results.items()
+             if r.get("envelope_difference")]  # fmt: skip
+    if diffs:
+        lines.append("Paired difference to the envelope at the same broadcast rate "
+                     "(policy - envelope, 95% CI):")  # fmt: skip
+        for n, d in diffs:
+            if d.get("mean") is None:
+                lines.append(f"  {n:<34} {d['reason']}")
+                continue
+            lo, hi = d["ci95"]
+            ci = f"[{lo:+.4g}, {hi:+.4g}]" if lo is not None and math.isfinite(lo) else "[-]"
+            lines.append(f"  {n:<34} {d['mean']:+.4g} {ci}  (envelope {d['envelope_error']:.4g}"
+                         f" at rate {d['broadcast_rate']:.4g}, {100 * d['relative']:+.1f}%)")
+    return "\n".join(lines)
+
+
+def pareto_plot(results: dict, path, env: Envelope | None = None, *,
+                metric: str = "nav_ideal_error_mean") -> None:
+    """Broadcast rate (log-x) against ``metric``: one curve per sweep, other policies as
+    points (trained models as stars), the envelope dashed. Log-y when the errors span more
+    than a factor 20."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    env = env if env is not None else envelope(results, metric=metric)
+    fig, ax = plt.subplots(figsize=(10.0, 5.6), dpi=120)
+    for c in env.curves:
+        lo = [results[n][metric + "_ci95"][0] for n in c.names]
+        hi = [results[n][metric + "_ci95"][1] for n in c.names]
+        yerr = np.array([[e - a if a is not None and math.isfinite(a) else 0.0
+                          for e, a in zip(c.errors, lo, strict=True)],
+                         [b - e if b is not None and math.isfinite(b) else 0.0
+                          for e, b in zip(c.errors, hi, strict=True)]])  # fmt: skip
+        ax.errorbar(c.rates, c.errors, yerr=np.maximum(yerr, 0.0), marker="o", ms=3.5,
+                    lw=1.2, capsize=2, label=c.label)  # fmt: skip
+    if env.curves:
+        lo, hi = env.rate_range
+        grid = np.geomspace(lo, hi, 600)
+        ax.plot(grid, [env.at(float(r))[0] for r in grid], "k--", lw=1.0, alpha=0.8,
+                label="lower envelope")  # fmt: skip
+    markers = iter(["s", "D", "^", "v", "P", "X", "<", ">", "h", "p"] * 10)
+    colours = iter(plt.cm.Dark2(np.linspace(0, 1, 8)).tolist() * 10)
+    for name, r in results.items():
+        if r.get("sweep") and "envelope_difference" not in r:
+            continue  # a grid point, drawn on its curve
+        learned = r["family"] == "sb3"
+        ax.plot([r["broadcast_rate"]], [r[metric]], "*" if learned else next(markers),
+                ms=14 if learned else 8, color="crimson" if learned else next(colours),
+                mec="black", mew=0.6, ls="none", label=name)  # fmt: skip
+    ax.set_xscale("log")
+    ys = [r[metric] for r in results.values() if r[metric] is not None and r[metric] > 0]
+    if ys and max(ys) / min(ys) > 20:
+        ax.set_yscale("log")
+    ax.set_xlabel("broadcast rate [broadcasts per agent per second]")
+    ax.set_ylabel(metric.replace("_", " "))
+    any_r = next(iter(results.values()))
+    ax.set_title(f"{any_r['episodes']} episodes, seed {any_r['seed']}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# -- command line -----------------------------------------------------------------------------
+_SCENARIO_FLAGS = (("uncertainty", "--uncertainty"), ("omega", "--omega"),
+                   ("num_agents", "--num-agents"), ("graph", "--graph"))  # fmt: skip
+
+
+def env_kwargs_from_args(args) -> dict:
+    """NCSCore keyword arguments from the parsed flags (scenario pieces as scenario_kwargs)."""
+    from navenv import scenarios
+
+    kw: dict = {"scenario": args.scenario}
+    names = scenarios.scenario_names()
+    if args.scenario not in names:
+        raise InvalidArgumentError(f"--scenario: unknown {args.scenario!r}; valid are {names}")
+    accepted = inspect.signature(getattr(scenarios, args.scenario)).parameters
+    skw = {}
+    for key, flag in _SCENARIO_FLAGS:
+        value = getattr(args, key)
+        if value is None:
+            continue
+        if key not in accepted:
+            raise InvalidArgumentError(
+                f"{flag} does not apply to scenario {args.scenario!r} (its parameters: "
+                f"{list(accepted)}); choose a scenario that takes it, e.g. --scenario consensus"
+            )
+        skw[key] = value
+    if skw:
+        kw["scenario_kwargs"] = skw
+    for key in ("decision_period", "horizon", "comm_cost", "error_weight", "eps_min", "eps_max",
+                "substep"):  # fmt: skip
+        value = getattr(args, key)
+        if value is not None:
+            kw[key] = value
+    return kw
+
+
+def _epilog() -> str:
+    import textwrap
+
+    def para(text: str) -> str:
+        return textwrap.fill(" ".join(text.split()), width=92)
+
+    return "\n\n".join([
+        "Policy names:\n" + GRAMMAR,
+        para("A suffix @threshold or @broadcast runs a policy (or every point of a sweep) in "
+             "that action mode, e.g. event:0.2@broadcast (the event rule checked at decision "
+             "instants). Without it, --action-mode auto runs event, decaying and state in "
+             "threshold mode (the env's event trigger with the rule's threshold at each "
+             "decision), the others in broadcast mode, and a trained model in the mode of its "
+             "action space."),
+        para("Sweeps: FAMILY:LO..HI:COUNT[,P2,...] evaluates COUNT log-spaced values of the "
+             "family's FIRST parameter, the other parameters given after COUNT: "
+             "event:0.05..1.0:12, decaying:0.02..0.5:8,1.0,0.5 (c0 swept), "
+             "state:0.02..0.5:8,0.2 (eps0 swept), periodic:0.05..0.5:8, "
+             "centralized:0.05..2:8. With sweeps the lower envelope of all swept curves is "
+             "printed, and each POLICY's paired difference to it at the policy's broadcast "
+             "rate (interpolated in log-rate)."),
+        para(f"Seeds: episode b uses env seed S + b; the default S = {EVAL_SEED} (evaluation "
+             "seeds start at 10**6, training seeds stay below), so the episodes are held out "
+             "and every policy sees the same initial states and uncertainty draws."),
+        para("Example: python -m train.evaluate event:0.4 periodic:0.5 centralized:0.2 "
+             "--sweep event:0.02..1.0:12 --sweep decaying:0.02..0.5:8,1.0,0.5 --episodes 100 "
+             "--json out.json --plot pareto.png"),
+    ])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m train.evaluate",
+        description="Evaluate broadcast policies on the same seeded episodes (common random "
+        "numbers) of the batched navenv core, and compare them with the lower envelope of "
+        "analytic trigger sweeps.",
+        epilog=_epilog(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("policies", nargs="*", metavar="POLICY", help="policy names (see below)")
+    ap.add_argument("--sweep", action="append", default=[], metavar="FAMILY:LO..HI:COUNT",
+                    help="evaluate a family on a log-spaced grid (repeatable)")
+    ap.add_argument("--episodes", type=int, default=100, help="episodes per policy (100)")
+    ap.add_argument("--seed", type=int, default=EVAL_SEED,
+                    help=f"first env seed ({EVAL_SEED}: held-out evaluation seeds)")
+    ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    ap.add_argument("--csv", metavar="PATH", help="write one CSV row per policy")
+    ap.add_argument("--plot", metavar="PATH", help="Pareto plot PNG (needs --sweep)")
+    g = ap.add_argument_group("environment")
+    g.add_argument("--scenario", default="paper", help="scenario name (paper)")
+    g.add_argument("--uncertainty", help="uncertainty name (scenario's default)")
+    g.add_argument("--omega", type=float, help="DOB filter bandwidth (scenario's default)")
+    g.add_argument("--num-agents", type=int, help="number of agents (scenarios that take it)")
+    g.add_argument("--graph", help="graph name (scenarios that take it)")
+    g.add_argument("--action-mode", default="auto", choices=("auto", *ACTION_MODES),
+                   help="auto: each policy's preferred mode (default)")
+    g.add_argument("--decision-period", type=float, help="seconds per decision (env default)")
+    g.add_argument("--horizon", type=float, help="episode length in seconds (env default)")
+    g.add_argument("--substep", type=float, help="RK4 substep (env default)")
+    g.add_argument("--comm-cost", type=float, help="price of a broadcast (env default)")
+    g.add_argument("--error-weight", type=float, help="weight of the error (env default)")
+    g.add_argument("--eps-min", type=float, help="smallest threshold action (env default)")
+    g.add_argument("--eps-max", type=float, help="largest threshold action (env default)")
+    o = ap.add_argument_group("run")
+    o.add_argument("--transient", type=float, default=TRANSIENT,
+                   help="transient window for the nav-ideal error, seconds (2)")
+    o.add_argument("--threads", type=int, default=1, help="integrator threads (1)")
+    p = o.add_mutually_exclusive_group()
+    p.add_argument("--progress", dest="progress", action="store_true", default=None,
+                   help="always show the progress bar (default: on a terminal)")
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+    return ap
+
+
+def main(argv=None) -> dict:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if not args.policies and not args.sweep:
+        ap.error("give at least one POLICY or --sweep")
+    if args.plot and not args.sweep:
+        ap.error("--plot draws the Pareto plot of sweeps: give --sweep")
+    if args.seed < TRAIN_SEED_LIMIT:
+        print(f"warning: seed {args.seed} < {TRAIN_SEED_LIMIT}: these episodes may overlap the "
+              "training seeds", file=sys.stderr)  # fmt: skip
+    try:
+        env_kwargs = env_kwargs_from_args(args)
+        for sw in args.sweep:
+            parse_sweep(_split_mode(sw)[0])
+        t0 = time.perf_counter()
+        results = evaluate(args.policies, args.episodes, args.seed, sweeps=args.sweep,
+                           action_mode=args.action_mode, transient=args.transient,
+                           threads=args.threads, progress=args.progress, **env_kwargs)
+    except (InvalidArgumentError, TypeError) as exc:
+        ap.exit(2, f"{ap.prog}: error: {exc}\n")
+    elapsed = time.perf_counter() - t0
+    print(format_table(results))
+    env = envelope(results) if args.sweep else None
+    if env is not None:
+        print()
+        print(format_envelope(results, env))
+    print(f"\n{len(results)} policies x {args.episodes} episodes in {elapsed:.1f} s")
+    if args.json:
+        write_json(results, args.json, env)
+    if args.csv:
+        write_csv(results, args.csv)
+    if args.plot:
+        pareto_plot(results, args.plot, env)
+    return results
+
+
+if __name__ == "__main__":
+    main()
