@@ -17,9 +17,10 @@ def _register() -> None:
     import pettingzoo
 
     if "navenv/ncs-v0" not in pettingzoo.parallel_registry:
-        pettingzoo.register("parallel", "navenv/ncs-v0", "navenv.ncs_v0:parallel_env",
-                            max_cycles=200)
-        pettingzoo.register("aec", "navenv/ncs-v0", "navenv.ncs_v0:env", max_cycles=200)
+        # No max_cycles: the env's own horizon (10 s = 200 decisions by default) applies, and
+        # horizon= or decision_period= keep working through pettingzoo.make.
+        pettingzoo.register("parallel", "navenv/ncs-v0", "navenv.ncs_v0:parallel_env")
+        pettingzoo.register("aec", "navenv/ncs-v0", "navenv.ncs_v0:env")
     if "navenv/NCS-v0" not in gymnasium.registry:
         # 200 decisions = the default 10 s horizon at the default 0.05 s decision period.
         gymnasium.register("navenv/NCS-v0", entry_point="navenv.ncs_v0:NCSGymEnv",

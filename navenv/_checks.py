@@ -13,6 +13,8 @@ __all__ = ["integer_ratio", "number"]
 
 def number(value, name: str, *, allow_zero: bool = False, allow_negative: bool = False) -> float:
     """``value`` as a finite float that is positive (or non-negative / any sign), else raise."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise ArgumentTypeError(f"{name}: expected a number, got {value!r}")
     value = float(value)

@@ -200,7 +200,7 @@ class NCSConfig:
 #: Default price of one broadcast (per agent, in units of the navigator-ideal error): chosen so
 #: that the best constant epsilon of the event trigger on the paper scenario lies well inside
 #: [eps_min, eps_max] (see the README's reward curve).
-DEFAULT_COMM_COST = 0.01
+DEFAULT_COMM_COST = 0.5
 
 
 def _capped(e: np.ndarray) -> np.ndarray:
@@ -562,6 +562,9 @@ class NCSCore:
             "broadcasts_total": self._total_bcast.T.copy(),
             "nav_ideal_error": np.repeat(e_nav[:, None], N, axis=1),
             "real_nav_error": np.repeat(e_real[:, None], N, axis=1),
+            # Maxima over the step's substep grid (the means above are trapezoid averages).
+            "nav_ideal_error_max": np.repeat(c.acc[2][:, None], N, axis=1),
+            "real_nav_error_max": np.repeat(c.acc[3][:, None], N, axis=1),
             "nav_ideal_error_agent": per_agent_nav.T.copy(),
             "diverged": np.repeat(self._diverged[:, None], N, axis=1),
             "time": np.repeat((st.kstep * cfg.substep)[:, None], N, axis=1),

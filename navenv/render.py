@@ -168,7 +168,8 @@ def plot_trajectories(
         _broadcast_ticks(ax, times, agents, N, colours)
 
     if t.size:
-        ax.set_xlim(t[0], t[-1])
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
     ax.set_xlabel("time t [s]")
     names = ", ".join(f"${_LAYER_SYMBOLS[layer]}_i$" for layer in layers)
     ax.set_ylabel(f"outputs {names}")
@@ -239,7 +240,8 @@ def plot_error(traj, ax=None, which=("real", "navigator"), label=None, **line_kw
     ax.plot(traj.t, traj.error(a, b), label=label if label is not None else formula, **line_kw)
     t = np.asarray(traj.t)
     if t.size:
-        ax.set_xlim(t[0], t[-1])
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
     ax.set_xlabel("time t [s]")
     ax.set_ylabel(formula)
     ax.grid(True, alpha=0.3)

@@ -42,11 +42,12 @@ def _positive(value, name: str, *, allow_zero: bool = False) -> float:
 def _per_agent(value, name: str, *, allow_zero: bool = False) -> np.ndarray | float:
     if np.ndim(value) == 0:
         return _positive(value, name, allow_zero=allow_zero)
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim != 1:
-        raise ShapeError(f"{name}: expected a number or one value per agent (N,), got {arr.shape}")
-    for k, v in enumerate(arr):
-        _positive(float(v), f"{name}[{k}]", allow_zero=allow_zero)
+    if np.ndim(value) != 1:
+        raise ShapeError(
+            f"{name}: expected a number or one value per agent (N,), got shape {np.shape(value)}"
+        )
+    checked = [_positive(v, f"{name}[{k}]", allow_zero=allow_zero) for k, v in enumerate(value)]
+    arr = np.array(checked, dtype=np.float64)  # a copy: the caller's array stays writeable
     arr.flags.writeable = False
     return arr
 

@@ -16,3 +16,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 def x0_paper() -> np.ndarray:
     """The initial state used throughout (uniform on [-5, 5], seed 2024)."""
     return np.random.default_rng(2024).uniform(-5, 5, 4)
+
+
+def pytest_configure(config):
+    # Compile the integrator once in the controlling process, before pytest-xdist starts its
+    # workers, so that they load numba's on-disk cache instead of compiling side by side.
+    if not hasattr(config, "workerinput"):
+        from navenv._warmup import compile_all
+
+        compile_all()

@@ -7,7 +7,6 @@ import dataclasses
 import math
 import pickle
 import re
-import time
 
 import networkx as nx
 import numpy as np
@@ -424,10 +423,9 @@ def test_laplacian_norm2_large_rings_and_lines():
     assert d.laplacian_norm2() == pytest.approx(np.linalg.norm(d.laplacian(), 2), rel=1e-10)
 
 
-def test_laplacian_norm2_10000_line_is_fast():
-    t0 = time.perf_counter()
+def test_laplacian_norm2_10000_line():
+    # Speed lives in benchmarks/; here only the value of the shift-invert branch.
     value = line(10_000).laplacian_norm2()
-    assert time.perf_counter() - t0 < 5.0
     assert value == pytest.approx(2 - 2 * math.cos(math.pi * 9999 / 10_000), rel=1e-12)
 
 
@@ -853,16 +851,12 @@ def test_errors_subclass_builtins():
         lambda: make_graph("random_geometric", 10_000, seed=1),
     ],
 )
-def test_10000_nodes_build_fast(build):
-    build()  # warm up lazy imports
-    t0 = time.perf_counter()
+def test_10000_nodes_build(build):
+    # Speed lives in benchmarks/ (scale rows); here the large graphs are built and consistent.
     g = build()
-    elapsed = time.perf_counter() - t0
     assert g.num_nodes == 10_000
-    assert elapsed < 0.5, f"building {g!r} took {elapsed:.3f} s"
-    t0 = time.perf_counter()
-    g.is_connected()
-    assert time.perf_counter() - t0 < 0.5
+    assert g.indptr[-1] == g.num_links == g.src.size
+    assert isinstance(g.is_connected(), bool)
 
 
 # ------------------------------------------------------------------------------- property-based

@@ -93,22 +93,11 @@ def test_valid_trigger_parameters():
     np.testing.assert_array_equal(T.Event(0.3).params(4), np.full((4, 1), 0.3))
 
 
-@pytest.mark.xfail(
-    reason="triggers._per_agent converts with np.asarray(..., float64) before checking types, so "
-    "a non-numeric entry raises numpy's bare ValueError instead of ArgumentTypeError naming "
-    "eps[k] (navenv bug)",
-    strict=True,
-)
 def test_per_agent_eps_with_a_non_number_names_the_entry():
     with pytest.raises(ArgumentTypeError, match=r"eps\[1\]"):
         T.Event([0.1, "fast", 0.2, 0.3])
 
 
-@pytest.mark.xfail(
-    reason="triggers._per_agent sets writeable=False on the caller's own float64 array (np.asarray "
-    "does not copy), so Event(eps_array) freezes the user's array (navenv bug)",
-    strict=True,
-)
 def test_event_does_not_freeze_the_callers_array():
     eps = np.array([0.1, 0.2, 0.3, 0.4])
     T.Event(eps)

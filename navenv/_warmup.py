@@ -1,0 +1,32 @@
+"""Compile (and cache on disk) every specialization of the integrator once.
+
+``python -m navenv._warmup`` is what CI runs before the tests, so that parallel test workers
+load the numba cache instead of compiling the same kernels side by side.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def compile_all() -> float:
+    """Run the serial and the parallel integrator once; returns the seconds it took."""
+    import navenv
+    from navenv import triggers
+    from navenv.simulator import advance, initial_state, set_trigger
+
+    start = time.perf_counter()
+    net = navenv.scenarios.paper()
+    navenv.simulate(net, triggers.Event(0.4), np.zeros(4), 0.01)  # serial, single copy
+    trig = triggers.Event(0.4)
+    unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)
+    st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
+    set_trigger(st, trig, 4)
+    advance(net, st, 2, 1e-3, trig, threads=2)  # parallel over copies
+    return time.perf_counter() - start
+
+
+if __name__ == "__main__":
+    print(f"navenv: integrator compiled or loaded from cache in {compile_all():.1f} s")

@@ -1,0 +1,67 @@
+"""Smoke test of the benchmark suite: ``python -m benchmarks --quick`` runs and writes its files.
+
+No timing is asserted here (timing belongs in ``python -m benchmarks``, never in a timed test):
+only that every row ran and reported finite numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+ROW_NAMES = ("env_api", "core", "scale", "reference", "compile", "ppo")
+#: Entries that may be skipped with a reason instead of a number.
+MAY_SKIP = {
+    ("compile", "first call, cold cache (fresh NUMBA_CACHE_DIR)"),  # minutes: not in --quick
+}
+
+
+def _finite(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@pytest.mark.slow
+def test_quick_suite_writes_every_row_with_finite_numbers(tmp_path):
+    out = tmp_path / "bench"
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks", "--quick", "--out", str(out)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=1800, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    report = json.loads((out / "latest.json").read_text())
+    assert (out / "latest.md").read_text().startswith("# navenv benchmarks")
+    assert (out / "scale.png").stat().st_size > 0
+    assert report["quick"] is True
+    assert report["rows_run"] == list(ROW_NAMES)
+    for key in ("date", "cpu_count", "python", "numpy", "numba"):
+        assert report["machine"][key], key
+    for name in ROW_NAMES:
+        row = report["rows"][name]
+        assert "error" not in row, row.get("error")
+        assert row["entries"], name
+        for e in row["entries"]:
+            if e.get("skipped"):
+                ppo_missing = name == "ppo" and "train.vecenv not available" in e["skipped"]
+                assert (name, e["case"]) in MAY_SKIP or ppo_missing, e
+                continue
+            assert _finite(e["ours"]), e
+            if e.get("peer"):
+                assert _finite(e["peer_value"]) and _finite(e["ratio"]), e
+            assert isinstance(e["passed"], bool), e
+    scale = report["rows"]["scale"]["data"]["table"]
+    assert {(r["graph"], r["N"]) for r in scale} == {
+        (g, n) for g in ("ring", "grid", "random_geometric") for n in (100, 1000, 10000)
+    }
+    for r in scale:
+        assert _finite(r["event"]["ns_per_agent_substep"]), r
+        assert _finite(r["never"]["ns_per_agent_substep"]), r
+    ref = report["rows"]["reference"]["data"]
+    assert _finite(ref["max_abs_diff_navigator"]) and _finite(ref["max_abs_diff_real"])
