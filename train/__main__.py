@@ -1,0 +1,5 @@
+"""``python -m train``: the main job (see ``train.main``)."""
+
+from train.main import main
+
+main()
