@@ -243,6 +243,28 @@ class AgentModel:
         return cls(0.0, 1.0, 1.0, -1.0)
 
     @classmethod
+    def random(cls, n: int = 3, m: int = 2, *, seed: int, poles=None) -> AgentModel:
+        """A random agent with ``C B`` well conditioned, minimum phase, and ``A + L C`` placed
+        at ``poles`` (default ``-1, -2, ..., -n``), by rejection sampling from ``seed``."""
+        from scipy.signal import place_poles
+
+        rng = np.random.default_rng(seed)
+        poles = np.arange(-1.0, -n - 1.0, -1.0) if poles is None else np.asarray(poles)
+        while True:
+            A = rng.normal(size=(n, n))
+            B = rng.normal(size=(n, m))
+            C = rng.normal(size=(m, n))
+            if abs(np.linalg.det(C @ B)) < 0.3:
+                continue
+            L = -place_poles(A.T, C.T, poles).gain_matrix.T
+            try:
+                model = cls(A, B, C, L)
+            except NonMinimumPhaseError:
+                continue
+            if model.zeros.size == 0 or -20.0 < model.zeros.real.max() < -0.5:
+                return model
+
+    @classmethod
     def double_integrator(cls, l1: float = -2.0, l2: float = -1.0) -> AgentModel:
         """Double integrator ``p' = v, v' = u`` with output ``y = p + v`` (n = 2, m = 1)."""
         return cls([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], [[1.0, 1.0]], [[l1], [l2]])

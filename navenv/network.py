@@ -112,7 +112,9 @@ class Network:
         try:
             omega = np.array(self.omega, dtype=np.float64)  # a copy: never freeze the caller's
         except (TypeError, ValueError) as exc:
-            raise ArgumentTypeError(f"omega: expected a number or numbers, got {self.omega!r}") from exc
+            raise ArgumentTypeError(
+                f"omega: expected a number or numbers, got {self.omega!r}"
+            ) from exc
         if omega.ndim == 0:
             omega = np.full(N, float(omega))
         if omega.shape != (N,):

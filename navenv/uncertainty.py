@@ -227,7 +227,20 @@ class Sinusoid(Uncertainty):
         return f"Sinusoid({self.amplitude!r}, {self.frequency!r}, {self.phase!r})"
 
 
-class Linear(Uncertainty):
+class _GainTerm(Uncertainty):
+    """A term proportional to a gain that vanishes at y = 0 (so B_Delta = 0)."""
+
+    gain: np.ndarray | Uniform
+
+    def bias_bound(self):
+        return 0.0
+
+    @property
+    def is_random(self):
+        return isinstance(self.gain, Uniform)
+
+
+class Linear(_GainTerm):
     """Parametric (matched or unmatched) linear term ``Delta_i = K_i y_i``, ``K_i`` (n, m).
 
     ``gain`` is a number (times ones), an (n, m) or (N, n, m) array, or :class:`Uniform`.
@@ -250,13 +263,6 @@ class Linear(Uncertainty):
             return float(g.max(initial=0.0)) * m
         return float(np.max(g.sum(axis=-1)))
 
-    def bias_bound(self):
-        return 0.0
-
-    @property
-    def is_random(self):
-        return isinstance(self.gain, Uniform)
-
     def __repr__(self):
         return f"Linear({self.gain!r})"
 
@@ -269,7 +275,7 @@ _ACTIVATIONS = {
 }
 
 
-class Coupling(Uncertainty):
+class Coupling(_GainTerm):
     r"""Physical coupling with neighbours: :math:`\Delta_i = \sum_j a_{ij} G_i\, \phi(y_j - r y_i)`.
 
     Parameters
@@ -304,13 +310,6 @@ class Coupling(Uncertainty):
         g = _abs_max(self.gain)
         factor = 2.0 if self.relative else 1.0
         return float(g * m * slope * factor * np.max(graph.in_degree, initial=0.0))
-
-    def bias_bound(self):
-        return 0.0
-
-    @property
-    def is_random(self):
-        return isinstance(self.gain, Uniform)
 
     def __repr__(self):
         return f"Coupling({self.gain!r}, {self.activation!r}, relative={self.relative})"

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
-from scipy.signal import place_poles
 
 import navenv
 from navenv import _build
@@ -25,7 +24,6 @@ from navenv import triggers as T
 from navenv import uncertainty as U
 from navenv.algorithms import Consensus, Formation, LinearAlgorithm, Stabilization
 from navenv.dynamics import agent_derivative, agent_matrices, local_layout
-from navenv.errors import NonMinimumPhaseError
 from navenv.graph import Graph, line
 from navenv.model import AgentModel
 
@@ -34,20 +32,7 @@ N = 4
 
 def random_agent(seed: int = 0) -> AgentModel:
     """A random 3-state, 2-output minimum-phase agent with A + L C Hurwitz (poles -1, -2, -3)."""
-    rng = np.random.default_rng(seed)
-    while True:
-        A = rng.normal(size=(3, 3))
-        B = rng.normal(size=(3, 2))
-        C = rng.normal(size=(2, 3))
-        if abs(np.linalg.det(C @ B)) < 0.3:
-            continue
-        L = -place_poles(A.T, C.T, [-1.0, -2.0, -3.0]).gain_matrix.T
-        try:
-            model = AgentModel(A, B, C, L)
-        except NonMinimumPhaseError:
-            continue
-        if -20.0 < model.zeros.real.max() < -0.5:
-            return model
+    return AgentModel.random(3, 2, seed=seed)
 
 
 def test_random_agent_is_valid():

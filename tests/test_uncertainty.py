@@ -22,7 +22,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.signal import place_poles
 
 import navenv
 from navenv import _build
@@ -33,7 +32,6 @@ from navenv.errors import (
     ArgumentTypeError,
     InvalidArgumentError,
     NavenvError,
-    NonMinimumPhaseError,
     ShapeError,
     UncertaintyError,
     UnknownNameError,
@@ -52,20 +50,7 @@ ADJ = GRAPH.adjacency()
 
 def random_agent(seed: int = 0) -> AgentModel:
     """A random 3-state, 2-output minimum-phase agent with A + L C Hurwitz (poles -1, -2, -3)."""
-    rng = np.random.default_rng(seed)
-    while True:
-        A = rng.normal(size=(3, 3))
-        B = rng.normal(size=(3, 2))
-        C = rng.normal(size=(2, 3))
-        if abs(np.linalg.det(C @ B)) < 0.3:
-            continue
-        L = -place_poles(A.T, C.T, [-1.0, -2.0, -3.0]).gain_matrix.T
-        try:
-            model = AgentModel(A, B, C, L)
-        except NonMinimumPhaseError:
-            continue
-        if -20.0 < model.zeros.real.max() < -0.5:
-            return model
+    return AgentModel.random(3, 2, seed=seed)
 
 
 MODELS = {

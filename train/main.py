@@ -16,8 +16,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 #: Analytic families swept for the envelope (first parameter log-spaced, others fixed).
 SWEEPS = (
     "event:0.01..2:10",
@@ -62,7 +60,8 @@ def episode_figure(model_path: Path, out: Path, seed: int) -> Path:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--timesteps", type=int, default=1_000_000, help="PPO agent-steps to train (the policy first dips, then passes its start after about 600k)")
+    # The return first dips (towards large thresholds) and passes its start after about 600k.
+    ap.add_argument("--timesteps", type=int, default=1_000_000, help="PPO agent-steps to train")
     ap.add_argument("--episodes", type=int, default=100, help="held-out evaluation episodes")
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--out", default="results/main", help="output folder (overwritten)")
@@ -70,7 +69,7 @@ def main(argv=None) -> dict:
 
     from train.evaluate import envelope, format_envelope, format_table, pareto_plot, write_json
     from train.evaluate import evaluate as run_evaluation
-    from train.ppo import PPOConfig, train
+    from train.ppo import PPOConfig, _json_default, train
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,18 +96,10 @@ def main(argv=None) -> dict:
             "broadcast_rate", "nav_ideal_error_mean", "return_mean", "envelope_difference")
             if k in results[learned]},
     }  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_plain))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     print(f"trained {args.timesteps} steps in {t_train:.0f} s, evaluated in {t_eval:.0f} s; "
           f"figures in {out}/pareto.png and {out}/episode.png")
     return summary
-
-
-def _plain(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 if __name__ == "__main__":
