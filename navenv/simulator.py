@@ -123,8 +123,10 @@ def advance(
     rec = np.zeros((nsub + 1 if record else 0, S, B))
     cap = events_capacity
     while True:
-        snapshot = (state.X.copy(), state.H.copy(), state.kstep.copy(), state.status.copy())
-        c_snap = (counters.bcount.copy(), counters.acc.copy(), counters.acc_agent.copy())
+        if cap:
+            # Only a recorded call can need a rerun (a too-small event buffer).
+            snapshot = (state.X.copy(), state.H.copy(), state.kstep.copy(), state.status.copy())
+            c_snap = (counters.bcount.copy(), counters.acc.copy(), counters.acc_agent.copy())
         ev = np.zeros((cap, 3))
         ev_count = np.zeros(1, dtype=np.int64)
         args = (
