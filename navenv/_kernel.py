@@ -746,16 +746,37 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count):
     """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
 
-    Copies are independent, so every copy gets exactly the numbers of a serial run. Event
-    recording is not supported here (pass ``ev`` with zero rows)."""
-    N, n, m, p = dims[0], dims[1], dims[2], dims[3]
+    Each thread works on contiguous copies of its columns (starting at column 0, which keeps
+    the inner loops vectorised) and writes them back. Copies are independent, so every copy
+    gets exactly the numbers of a serial run. Event recording is not supported here (pass
+    ``ev`` with zero rows)."""
     B = X.shape[1]
-    Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
     size = (B + nchunks - 1) // nchunks
     for c in prange(nchunks):
         b0 = c * size
-        nb = min(B, b0 + size) - b0
-        if nb > 0:
-            advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                          lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W,
-                          ts, tb, None)
+        b1 = min(B, b0 + size)
+        if b1 > b0:
+            Xc = np.ascontiguousarray(X[:, b0:b1])
+            Hc = np.ascontiguousarray(H[:, b0:b1])
+            Qc = np.ascontiguousarray(Q[:, b0:b1])
+            kc = kstep[b0:b1].copy()
+            sc = status[b0:b1].copy()
+            fc = np.ascontiguousarray(force[:, b0:b1])
+            bc = np.ascontiguousarray(bcount[:, b0:b1])
+            ac = np.ascontiguousarray(acc[:, b0:b1])
+            aac = np.ascontiguousarray(acc_agent[:, b0:b1])
+            if rec.shape[0] > 0:
+                rc = np.ascontiguousarray(rec[:, :, b0:b1])
+            else:
+                rc = np.zeros((0, X.shape[0], b1 - b0))
+            advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
+                    ac, aac, rc, ev, ev_count, None)
+            X[:, b0:b1] = Xc
+            H[:, b0:b1] = Hc
+            kstep[b0:b1] = kc
+            status[b0:b1] = sc
+            bcount[:, b0:b1] = bc
+            acc[:, b0:b1] = ac
+            acc_agent[:, b0:b1] = aac
+            if rec.shape[0] > 0:
+                rec[:, :, b0:b1] = rc
