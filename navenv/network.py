@@ -217,9 +217,11 @@ class Network:
         C = np.ascontiguousarray(np.stack([x.C for x in self.models]), dtype=np.float64)
         net = (
             *flat(am.M), *flat(am.P), c_out, c_base, C,
-            np.ascontiguousarray(g.indptr, dtype=np.int64),
-            np.ascontiguousarray(g.src, dtype=np.int64),
-            np.ascontiguousarray(g.weight, dtype=np.float64),
+            # Fresh writeable copies: numba types read-only arrays differently, and a copied
+            # (deepcopy/pickle) graph's arrays come back writeable, which would recompile.
+            np.array(g.indptr, dtype=np.int64),
+            np.array(g.src, dtype=np.int64),
+            np.array(g.weight, dtype=np.float64),
             out_ptr, order.astype(np.int64),
             np.ascontiguousarray(am.R), np.ascontiguousarray(am.k), c_val,
             plant_rows.astype(np.int64),

@@ -72,6 +72,20 @@ def _need(value, name: str, trigger) -> np.ndarray:
     return np.asarray(value, dtype=np.float64)
 
 
+#: Signals every rule's ``phi`` accepts (each rule reads the ones it needs).
+SIGNALS = frozenset(
+    ("t", "gap_inf", "last_time", "lap_hat_inf", "gap_norm2", "lap_y_norm2", "lapnorm", "dt", "N")
+)
+
+
+def _check_signals(signals) -> None:
+    unknown = sorted(set(signals) - SIGNALS)
+    if unknown:
+        raise ArgumentTypeError(
+            f"trigger rule: unknown signal(s) {unknown}; valid are {sorted(SIGNALS)}"
+        )
+
+
 class Trigger:
     r"""Base class: ``kind`` for the integrator and ``params(N)`` of shape (N, k).
 
@@ -136,6 +150,7 @@ class Trigger:
 
     def fires(self, **signals) -> np.ndarray:
         """Boolean (..., N): where :meth:`phi` is ``>= 0``."""
+        _check_signals(signals)
         return self.phi(**signals) >= 0.0
 
     @staticmethod
@@ -166,7 +181,8 @@ class Periodic(Trigger):
     def params(self, N):
         return _column(self.period, N, "period")[:, None].copy()
 
-    def phi(self, *, t, last_time=None, dt: float = 1e-3, **_):
+    def phi(self, *, t, last_time=None, dt: float = 1e-3, **rest):
+        _check_signals(rest)
         # Due at the next multiple of the period after the last broadcast (as in the kernel).
         last = _need(last_time, "last_time", self)
         T = self.period
@@ -204,7 +220,8 @@ class Event(Trigger):
         shape = self._agent_shape(t, None, None, lap_hat_inf, N if N is not None else eps.size)
         return np.broadcast_to(eps, shape).copy()
 
-    def phi(self, *, t, gap_inf=None, lap_hat_inf=None, **_):
+    def phi(self, *, t, gap_inf=None, lap_hat_inf=None, **rest):
+        _check_signals(rest)
         gap = _need(gap_inf, "gap_inf", self)
         return gap - self.threshold(t, lap_hat_inf, N=gap.shape[-1])
 
@@ -235,7 +252,8 @@ class DecayingEvent(Trigger):
         eps = self.c0 + self.c1 * np.exp(-self.alpha * _time(t))
         return np.broadcast_to(eps, shape).copy()
 
-    def phi(self, *, t, gap_inf=None, **_):
+    def phi(self, *, t, gap_inf=None, **rest):
+        _check_signals(rest)
         gap = _need(gap_inf, "gap_inf", self)
         return gap - self.threshold(t, N=gap.shape[-1])
 
@@ -266,7 +284,8 @@ class StateEvent(Trigger):
         lap = _need(lap_hat_inf, "lap_hat_inf", self)
         return self.eps0 + self.sigma * lap
 
-    def phi(self, *, t, gap_inf=None, lap_hat_inf=None, **_):
+    def phi(self, *, t, gap_inf=None, lap_hat_inf=None, **rest):
+        _check_signals(rest)
         gap = _need(gap_inf, "gap_inf", self)
         return gap - self.threshold(t, lap_hat_inf)
 
@@ -291,7 +310,8 @@ class Centralized(Trigger):
         return np.full((N, 1), self.sigma)
 
     def phi(self, *, t, gap_norm2=None, lap_y_norm2=None, lapnorm: float = 1.0, N=None,
-            gap_inf=None, **_):
+            gap_inf=None, **rest):
+        _check_signals(rest)
         # One value for all agents; -1 while the gap is zero (never at every substep).
         gap2 = _need(gap_norm2, "gap_norm2", self)
         lap2 = _need(lap_y_norm2, "lap_y_norm2", self)
@@ -334,6 +354,7 @@ class _Sampled(Trigger):
         return self.inner.threshold(t, lap_hat_inf, N=N)
 
     def phi(self, **signals):
+        _check_signals(signals)
         return self.inner.phi(**signals)
 
     def __repr__(self):
