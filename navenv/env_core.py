@@ -325,6 +325,12 @@ class NCSCore:
         pairs = zip(net.models, net.omega, strict=True)
         self._l1 = max(dob_l1_norm(mdl, float(w)) for mdl, w in pairs)
         self._L_norm = max(float(np.abs(mdl.L).sum(axis=1).max()) for mdl in net.models)
+        alg = net.matrices
+        deg = float(np.max(net.graph.in_degree, initial=0.0))
+        # |f_i| <= f_lin * max|y_s| + f_const for the linear-form algorithm.
+        self._f_lin = float(np.abs(alg.Fy).sum(axis=2).max(initial=0.0)
+                            + np.abs(alg.Fn).sum(axis=2).max(initial=0.0) * deg)
+        self._f_const = float(np.abs(alg.f0).max(initial=0.0))
         self._rngs = [np.random.default_rng() for _ in range(self.B)]
         self.state = None
         self._seeded = False
@@ -423,6 +429,8 @@ class NCSCore:
             self.state = fresh
             self._eps_prev = np.zeros((self.N, self.B))
             self._rho = np.zeros(self.B)
+            self._ys_max = np.zeros(self.B)
+            self._bound_key = [None] * self.B
             self._total_bcast = np.zeros((self.N, self.B), dtype=np.int64)
             self._diverged = np.zeros(self.B, dtype=bool)
             self._truncated = np.zeros(self.B, dtype=bool)
@@ -436,10 +444,16 @@ class NCSCore:
             st.status[idx] = K.ST_RUNNING
             self._eps_prev[:, idx] = 0.0
             self._rho[idx] = 0.0
+            self._ys_max[idx] = 0.0
+            for b in idx:
+                self._bound_key[b] = None
             self._total_bcast[:, idx] = 0
             self._diverged[idx] = False
             self._truncated[idx] = False
             self._step_count[idx] = 0
+        # The a-posteriori bound uses the largest |y| and |y_s| seen in the episode, t = 0 included.
+        self._rho[idx] = self._observed_rho()[idx]
+        self._ys_max[idx] = self._navigator_abs_max()[idx]
         # Every agent broadcasts at t = 0 (those broadcasts count).
         force = np.zeros((self.N, self.B), dtype=np.bool_)
         force[:, idx] = True
@@ -557,6 +571,7 @@ class NCSCore:
         st.status[newly_truncated] = _ST_FINISHED
         obs = self._observe()
         self._rho = np.maximum(self._rho, self._observed_rho())
+        self._ys_max = np.maximum(self._ys_max, self._navigator_abs_max())
         infos = {
             "broadcasts": c.bcount.T.copy(),
             "broadcasts_total": self._total_bcast.T.copy(),
@@ -664,20 +679,26 @@ class NCSCore:
         bound = self.cfg.divergence_bound
         return np.clip(out, -bound, bound).astype(np.float32)
 
+    def _navigator_abs_max(self) -> np.ndarray:
+        ys = np.einsum("imn,inb->imb", self._C, self._view("x_s"))
+        return np.abs(ys).max(axis=(0, 1))
+
     def error_bound(self, b: int = 0) -> float:
-        """A-posteriori bound (19) for copy ``b`` with the observed max |y| as rho_y; inf
-        where (17) fails or the uncertainty has no Lipschitz constant."""
-        rho = float(max(self._rho[b], self._observed_rho()[b]))
+        """A-posteriori bound (19) for copy ``b``, with the largest |y| of the episode so far as
+        rho_y and the largest |y_s| bounding |f_i|; inf where (17) fails or the uncertainty has
+        no Lipschitz constant. Recomputed only when those maxima grow."""
+        key = (float(self._rho[b]), float(self._ys_max[b]))
+        cached = self._bound_key[b]
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        rho, ys = key
         net = self.network
         lip = net.lipschitz(rho)
         if not math.isfinite(lip) or self._l1 * (lip + self._L_norm) >= 1.0:
-            return math.inf
-        ys = np.abs(np.einsum("imn,inb->imb", self._C, self._view("x_s"))[:, :, b]).max()
-        alg = self._alg
-        deg = float(np.max(net.graph.in_degree, initial=0.0))
-        f_max = float(
-            np.abs(alg.Fy).sum(axis=2).max() * ys + np.abs(alg.Fn).sum(axis=2).max() * deg * ys
-            + np.abs(alg.f0).max(initial=0.0)
-        )
-        b_delta = net.uncertainty.bias_bound()
-        return float(self._l1 * (rho * lip + rho * self._L_norm + f_max + b_delta))
+            value = math.inf
+        else:
+            f_max = self._f_lin * ys + self._f_const
+            b_delta = net.uncertainty.bias_bound()
+            value = float(self._l1 * (rho * lip + rho * self._L_norm + f_max + b_delta))
+        self._bound_key[b] = (key, value)
+        return value
