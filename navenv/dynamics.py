@@ -100,7 +100,17 @@ def agent_matrices(models, omega, alg: AlgorithmMatrices) -> AgentMatrices:
     R = np.zeros((N, d, 2 * m))
     k = np.zeros((N, d))
     zd, zm = np.zeros(d), np.zeros(m)
+    # Agents with the same model, omega and algorithm rows have the same matrices (all agents
+    # of a ring, a handful of degree classes on a grid): evaluate each class once.
+    done: dict[tuple, int] = {}
+    names = ("Fy", "Fn", "f0", "Hy", "Ho", "Hn", "Hz", "h0", "Gz", "Gy", "Go", "Gn", "g0")
     for i, model in enumerate(models):
+        key = (model, float(omega[i]), *(getattr(alg, nm)[i].tobytes() for nm in names))
+        j = done.get(key)
+        if j is not None:
+            M[i], P[i], R[i], k[i] = M[j], P[j], R[j], k[j]
+            continue
+        done[key] = i
 
         def f(s, a, own, agg, one, i=i, model=model):
             return agent_derivative(model, float(omega[i]), alg, i, s, a, own, agg, one)
