@@ -250,7 +250,7 @@ class Network:
 
         am = self.agent_matrices
         lay = local_layout(self.n, self.m, self.p)
-        eigs = [np.linalg.eigvals(am.M[i]) for i in range(self.N)]
+        eigs = [np.linalg.eigvals(am.M).ravel()]  # batched over agents
         ideal = np.r_[lay["x_id"], lay["z_id"]] if self.p else np.arange(lay["x_id"].stop)
         k = ideal.size
         C = np.stack([mdl.C for mdl in self.models])
@@ -274,7 +274,8 @@ class Network:
             eigs.append(np.array([-row]))
         lam = np.concatenate(eigs)
         scale = max(1.0, float(np.abs(lam).max(initial=0.0)))
-        decaying = lam[lam.real < -1e-9 * scale]
+        # Identical agents repeat their eigenvalues: the stability limit needs each once.
+        decaying = np.unique(lam[lam.real < -1e-9 * scale])
         return float(rk4_stable_step(decaying)) if decaying.size else math.inf
 
     def check_substep(self, dt: float, name: str = "dt") -> None:
