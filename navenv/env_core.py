@@ -28,9 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from navenv import _kernel as K
+from navenv._checks import integer_ratio, number
 from navenv.analysis import dob_l1_norm
 from navenv.dynamics import local_layout
-from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError, StepSizeError
+from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
 from navenv.network import Network
 from navenv.scenarios import make_scenario
 from navenv.simulator import DIVERGENCE_BOUND, Counters, advance, check_x0, initial_state
@@ -133,14 +134,8 @@ class NCSConfig:
         network = _network(kw)
         dp = _pos(kw.get("decision_period", 0.05), "decision_period")
         dt = _pos(kw.get("substep", 1e-3), "substep")
-        ratio = dp / dt
-        k = round(ratio)
-        if k < 1 or abs(ratio - k) > 1e-9 * ratio:
-            raise StepSizeError(
-                f"decision_period / substep = {ratio} must be a positive integer "
-                f"(decision_period={dp}, substep={dt}); for example decision_period = "
-                f"{max(k, 1) * dt}"
-            )
+        k = integer_ratio(dp, dt, f"decision_period / substep (decision_period={dp}, substep={dt})",
+                          "for example decision_period = {k}")
         if kw.get("horizon") is not None and kw.get("max_cycles") is not None:
             raise InvalidArgumentError(
                 "horizon and max_cycles: give one of them (horizon in seconds or max_cycles in "
@@ -153,13 +148,10 @@ class NCSConfig:
             max_cycles = int(mc)
         else:
             horizon = _pos(kw.get("horizon", 10.0), "horizon")
-            cycles = horizon / dp
-            max_cycles = round(cycles)
-            if max_cycles < 1 or abs(cycles - max_cycles) > 1e-9 * cycles:
-                raise StepSizeError(
-                    f"horizon / decision_period = {cycles} must be a positive integer "
-                    f"(horizon={horizon}, decision_period={dp})"
-                )
+            max_cycles = integer_ratio(
+                horizon, dp, f"horizon / decision_period (horizon={horizon}, decision_period={dp})",
+                "for example horizon = {k}",
+            )
         mode = kw.get("action_mode", "threshold")
         if mode not in ACTION_MODES:
             raise InvalidArgumentError(f"action_mode: expected one of {ACTION_MODES}, got {mode!r}")
@@ -209,21 +201,11 @@ def _capped(e: np.ndarray) -> np.ndarray:
 
 
 def _pos(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ArgumentTypeError(f"{name}: expected a positive number, got {value!r}")
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise InvalidArgumentError(f"{name}: must be positive and finite, got {value!r}")
-    return value
+    return number(value, name)
 
 
 def _nonneg(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ArgumentTypeError(f"{name}: expected a non-negative number, got {value!r}")
-    value = float(value)
-    if not (math.isfinite(value) and value >= 0):
-        raise InvalidArgumentError(f"{name}: must be non-negative and finite, got {value!r}")
-    return value
+    return number(value, name, allow_zero=True)
 
 
 _PIECES = ("graph", "num_agents", "models", "algorithm", "uncertainty", "omega")
