@@ -45,12 +45,12 @@ from __future__ import annotations
 import argparse
 import csv
 import inspect
+import io
 import json
 import math
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -58,6 +58,7 @@ from agents.base import Binding, Policy
 from agents.spec import GRAMMAR, make_policy, parse_sweep, sweep_names
 from navenv.env_core import ACTION_MODES, NCSCore
 from navenv.errors import InvalidArgumentError
+from train.files import atomic_write, atomic_write_text
 
 __all__ = [
     "EVAL_SEED",
@@ -481,7 +482,7 @@ def write_json(results: dict, path, env: Envelope | None = None) -> None:
     if env is not None:
         out["_envelope"] = _jsonable({"metric": env.metric, "points": env.points(),
                                       "curves": {c.label: c.names for c in env.curves}})
-    Path(path).write_text(json.dumps(out, indent=2))
+    atomic_write_text(path, json.dumps(out, indent=2))
 
 
 def write_csv(results: dict, path) -> None:
@@ -500,10 +501,11 @@ def write_csv(results: dict, path) -> None:
         ci = d.get("ci95") or [None, None]
         row["envelope_difference_lo"], row["envelope_difference_hi"] = ci
         rows.append(row)
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["policy"])
-        w.writeheader()
-        w.writerows(rows)
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]) if rows else ["policy"])
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
 
 
 def _pm(r: dict, key: str, digits: int = 4) -> str:
@@ -605,7 +607,7 @@ def pareto_plot(results: dict, path, env: Envelope | None = None, *,
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
-    fig.savefig(path)
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
     plt.close(fig)
 
 

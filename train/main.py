@@ -16,6 +16,8 @@ import json
 import time
 from pathlib import Path
 
+from train.files import atomic_write, atomic_write_text
+
 #: Analytic families swept for the envelope (first parameter log-spaced, others fixed).
 SWEEPS = (
     "event:0.01..2:10",
@@ -53,7 +55,7 @@ def episode_figure(model_path: Path, out: Path, seed: int) -> Path:
         ax.set_title(f"{title}: {n_b} broadcasts")
     fig.tight_layout()
     path = out / "episode.png"
-    fig.savefig(path)
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
     plt.close(fig)
     return path
 
@@ -96,7 +98,7 @@ def main(argv=None) -> dict:
             "broadcast_rate", "nav_ideal_error_mean", "return_mean", "envelope_difference")
             if k in results[learned]},
     }  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
     print(f"trained {args.timesteps} steps in {t_train:.0f} s, evaluated in {t_eval:.0f} s; "
           f"figures in {out}/pareto.png and {out}/episode.png")
     return summary

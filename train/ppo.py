@@ -35,11 +35,9 @@ import dataclasses
 import datetime as _dt
 import importlib.util
 import inspect
-import io
 import itertools
 import json
 import math
-import os
 import pickle
 import random
 import shutil
@@ -53,6 +51,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from train.files import atomic_write
 
 try:
     import tomllib
@@ -554,19 +554,7 @@ def _policy_act(model, vecnorm, core) -> Callable[[np.ndarray], np.ndarray]:
 
 
 # -- files --------------------------------------------------------------------------------------
-def _atomic_write(path: Path, write: Callable[[io.BufferedWriter], None]) -> None:
-    """Write ``path`` through ``write(file)`` into a temporary file, then ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+_atomic_write = atomic_write  # the run folder's files are all written atomically
 
 
 def _write_json(path: Path, obj) -> None:
