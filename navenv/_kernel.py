@@ -8,12 +8,13 @@ called from inside the integration. Do not import this module directly; use ``na
 
 Layout (rows x copies), N agents with n states, m outputs/inputs, p controller states, E links:
 
-``X``: continuous state, blocks stacked as rows ``[x_id | z_id | x_s | z_s | xhat | zeta | eta | x]``
-    (ideal model, navigator, DOB predictor and filter states, real plant), each ``N * dim`` rows,
-    agent-major inside a block.
-``H``: discrete state ``[own (N m) | agg (N m) | tlast (N) | held (E m)]``: the value each agent
-    sent last, the weighted sum of held neighbour values per receiver, the last broadcast time,
-    and the value held on each directed link.
+``X``: continuous state, agent-major: agent ``i`` owns rows ``i d .. i d + d - 1`` holding its
+    stacked state ``[x_id | z_id | x_s | z_s | xhat | zeta | eta | x]`` (ideal model, navigator,
+    DOB predictor and filter states, real plant; ``local_offsets``).
+``H``: discrete state ``[own (N m) | agg (N m) | tlast (N) | cvec (N d) | held (E m)]``
+    (``held_offsets``): the value each agent sent last, the weighted sum of held neighbour values
+    per receiver, the last broadcast time, each agent's constant input from those values, and
+    the value held on each directed link.
 ``Q``: per-copy parameters (trigger thresholds, uncertainty draws).
 """
 

@@ -137,7 +137,7 @@ class Consensus(Algorithm):
     def __init__(self, form: str = "own", *, gain: float = 1.0) -> None:
         self.own_broadcast = _form(form)
         self.form = form
-        self.gain = _positive(gain, "gain")
+        self.gain = number(gain, "gain")
 
     def matrices(self, models, graph) -> AlgorithmMatrices:
         N, n, m = len(models), models[0].n, models[0].m
@@ -209,7 +209,7 @@ class Stabilization(Algorithm):
     """
 
     def __init__(self, gain: float = 2.0, coupling: float = 0.5) -> None:
-        self.gain = _positive(gain, "gain")
+        self.gain = number(gain, "gain")
         if not np.isfinite(coupling):
             raise InvalidArgumentError(f"coupling: must be finite, got {coupling!r}")
         self.coupling = float(coupling)
@@ -271,7 +271,3 @@ class LinearAlgorithm(Algorithm):
 
     def __repr__(self) -> str:
         return f"LinearAlgorithm(p={self.p}, given={sorted(self._given)})"
-
-
-def _positive(value, name: str) -> float:
-    return number(value, name)

@@ -132,8 +132,8 @@ class NCSConfig:
                 f"unknown keyword argument(s) {unknown}; valid are {valid}"
             )
         network = _network(kw)
-        dp = _pos(kw.get("decision_period", 0.05), "decision_period")
-        dt = _pos(kw.get("substep", 1e-3), "substep")
+        dp = number(kw.get("decision_period", 0.05), "decision_period")
+        dt = number(kw.get("substep", 1e-3), "substep")
         k = integer_ratio(dp, dt, f"decision_period / substep (decision_period={dp}, substep={dt})",
                           "for example decision_period = {k}")
         if kw.get("horizon") is not None and kw.get("max_cycles") is not None:
@@ -147,7 +147,7 @@ class NCSConfig:
                 raise ArgumentTypeError(f"max_cycles: expected a positive int, got {mc!r}")
             max_cycles = int(mc)
         else:
-            horizon = _pos(kw.get("horizon", 10.0), "horizon")
+            horizon = number(kw.get("horizon", 10.0), "horizon")
             max_cycles = integer_ratio(
                 horizon, dp, f"horizon / decision_period (horizon={horizon}, decision_period={dp})",
                 "for example horizon = {k}",
@@ -155,8 +155,8 @@ class NCSConfig:
         mode = kw.get("action_mode", "threshold")
         if mode not in ACTION_MODES:
             raise InvalidArgumentError(f"action_mode: expected one of {ACTION_MODES}, got {mode!r}")
-        eps_min = _pos(kw.get("eps_min", 0.01), "eps_min")
-        eps_max = _pos(kw.get("eps_max", 2.0), "eps_max")
+        eps_min = number(kw.get("eps_min", 0.01), "eps_min")
+        eps_max = number(kw.get("eps_max", 2.0), "eps_max")
         if not eps_min < eps_max:
             raise InvalidArgumentError(
                 f"eps_min < eps_max required, got eps_min={eps_min}, eps_max={eps_max}"
@@ -180,11 +180,11 @@ class NCSConfig:
         return cls(
             network=network, decision_period=dp, substep=dt, substeps_per_decision=int(k),
             max_cycles=max_cycles, action_mode=mode, eps_min=eps_min, eps_max=eps_max,
-            comm_cost=_nonneg(kw.get("comm_cost", DEFAULT_COMM_COST), "comm_cost"),
-            error_weight=_nonneg(kw.get("error_weight", 1.0), "error_weight"),
+            comm_cost=number(kw.get("comm_cost", DEFAULT_COMM_COST), "comm_cost", allow_zero=True),
+            error_weight=number(kw.get("error_weight", 1.0), "error_weight", allow_zero=True),
             reward_scope=scope, observe_real=bool(kw.get("observe_real", False)),
             x0_low=x0_low, x0_high=x0_high, x0_sampler=sampler,
-            divergence_bound=_pos(kw.get("divergence_bound", DIVERGENCE_BOUND),
+            divergence_bound=number(kw.get("divergence_bound", DIVERGENCE_BOUND),
                                   "divergence_bound"),
         )  # fmt: skip
 
@@ -198,14 +198,6 @@ DEFAULT_COMM_COST = 0.5
 def _capped(e: np.ndarray) -> np.ndarray:
     """``min(e, ERROR_CAP)``, with anything non-finite counted as ``ERROR_CAP``."""
     return np.where(np.isfinite(e), np.minimum(e, ERROR_CAP), ERROR_CAP)
-
-
-def _pos(value, name: str) -> float:
-    return number(value, name)
-
-
-def _nonneg(value, name: str) -> float:
-    return number(value, name, allow_zero=True)
 
 
 _PIECES = ("graph", "num_agents", "models", "algorithm", "uncertainty", "omega")

@@ -17,7 +17,7 @@ from navenv.dynamics import local_layout
 from navenv._checks import integer_ratio, number
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
 from navenv.network import Network
-from navenv.triggers import Never, Trigger
+from navenv.triggers import Trigger
 
 __all__ = ["BatchState", "Signals", "Trajectory", "advance", "initial_state", "simulate"]
 
@@ -309,5 +309,3 @@ def simulate(
         network=network, trigger=trigger, _acc=counters.acc[:, 0].copy(),
     )  # fmt: skip
 
-
-_ = Never  # re-exported for convenience in navenv.triggers
