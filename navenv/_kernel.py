@@ -16,6 +16,9 @@ Layout (rows x copies), N agents with n states, m outputs/inputs, p controller s
     per receiver, the last broadcast time, each agent's constant input from those values, and
     the value held on each directed link.
 ``Q``: per-copy parameters (trigger thresholds, uncertainty draws).
+``CF``, ``CI``: the channel's per-copy state (``channel_offsets``), zero rows for the ideal
+    channel: packets in flight on each link (value, arrival and send time, a ring buffer per
+    link), the send time of each held value, the next arrival, and the counters.
 """
 
 import math
@@ -59,6 +62,13 @@ ACT_IDENTITY = 0
 ACT_SQUARE = 1
 ACT_TANH = 2
 ACT_SIN = 3
+
+# Channel component codes (navenv.channels maps its classes onto these).
+CH_DELAY = 0
+CH_UNIFORM = 1
+CH_EXPONENTIAL = 2
+CH_BERNOULLI = 3
+CH_GILBERT = 4
 
 # Status codes per copy.
 ST_RUNNING = 0
@@ -408,28 +418,208 @@ def _refresh_constant(i, b, H, net, dims):
 
 
 @jit()
-def broadcast(i, b, t, X, H, net, dims):
-    """Agent i of copy b sends its navigator output at time t (ideal channel)."""
-    Cm, indptr, w, out_ptr, out_link = net[8], net[9], net[11], net[12], net[13]
+def channel_offsets(E, cap, m):
+    """Rows of the channel state.
+
+    ``CF``: values in flight (E cap m), their arrival times (E cap) and send times (E cap), the
+    send time of each link's held value (E), the next arrival of the copy (1).
+    ``CI``: the copy's seed (1), ring-buffer head (E) and length (E) per link, packets sent (E),
+    Gilbert-Elliott state (E), delivered (E), lost (E), dropped as overtaken or overflowed (E).
+    """
+    o_qv = 0
+    o_qa = E * cap * m
+    o_qs = o_qa + E * cap
+    o_hs = o_qs + E * cap
+    o_tn = o_hs + E
+    n_f = o_tn + 1
+    i_hd = 1
+    i_ln = i_hd + E
+    i_ct = i_ln + E
+    i_gs = i_ct + E
+    i_dv = i_gs + E
+    i_ls = i_dv + E
+    i_dr = i_ls + E
+    n_i = i_dr + E
+    return o_qv, o_qa, o_qs, o_hs, o_tn, n_f, i_hd, i_ln, i_ct, i_gs, i_dv, i_ls, i_dr, n_i
+
+
+@jit(inline="always")
+def _mix32(x):
+    # An integer hash on [0, 2^32) whose products stay below 2^63: the same numbers in the
+    # compiled and the plain build, without unsigned arithmetic.
+    x = (((x >> 16) ^ x) * 0x45D9F3B) & 0xFFFFFFFF
+    x = (((x >> 16) ^ x) * 0x45D9F3B) & 0xFFFFFFFF
+    return (x >> 16) ^ x
+
+
+@jit()
+def channel_uniform(seed, e, k, stream):
+    """A uniform number in [0, 1) for packet k on link e: counter based, so a copy's draws do
+    not depend on the order in which copies, links or threads are processed."""
+    h = _mix32((seed ^ 0x9E3779B9) & 0xFFFFFFFF)
+    h = _mix32(h ^ (e & 0xFFFFFFFF))
+    h = _mix32(h ^ (k & 0xFFFFFFFF))
+    h = _mix32(h ^ ((stream * 0x27D4EB2F + 0x165667B1) & 0xFFFFFFFF))
+    return h / 4294967296.0
+
+
+@jit()
+def _transmit(e, i, b, t, H, dims, chan, CF, CI):
+    """Send agent i's value on link e through the channel: 0 = arrives now, 1 = lost,
+    2 = queued for a later arrival."""
+    cterms, cpar, ccap = chan
+    N, m, E, d = dims[0], dims[2], dims[4], dims[5]
+    cap = ccap[0]
+    co = channel_offsets(E, cap, m)
+    o_qv, o_qa, o_qs, o_tn = co[0], co[1], co[2], co[4]
+    i_hd, i_ln, i_ct, i_gs, i_ls, i_dr = co[6], co[7], co[8], co[9], co[11], co[12]
+    k = CI[i_ct + e, b]
+    CI[i_ct + e, b] = k + 1
+    seed = CI[0, b]
+    delay = 0.0
+    lost = False
+    for s in range(cterms.shape[0]):
+        code = cterms[s, 0]
+        r = cterms[s, 1]
+        if code == CH_DELAY:
+            delay += cpar[r, e]
+        elif code == CH_UNIFORM:
+            lo = cpar[r, e]
+            delay += lo + (cpar[r + 1, e] - lo) * channel_uniform(seed, e, k, 2 * s)
+        elif code == CH_EXPONENTIAL:
+            # Inverse CDF of an exponential of mean cpar[r] truncated to [0, cpar[r + 1]].
+            mean = cpar[r, e]
+            u = channel_uniform(seed, e, k, 2 * s)
+            delay += -mean * math.log1p(-u * -math.expm1(-cpar[r + 1, e] / mean))
+        elif code == CH_BERNOULLI:
+            if channel_uniform(seed, e, k, 2 * s) < cpar[r, e]:
+                lost = True
+        else:  # CH_GILBERT: the link's chain moves once per packet, then the packet is judged
+            st = CI[i_gs + e, b]
+            u = channel_uniform(seed, e, k, 2 * s)
+            if st == 0:
+                if u < cpar[r, e]:
+                    st = 1
+            elif u < cpar[r + 1, e]:
+                st = 0
+            CI[i_gs + e, b] = st
+            if channel_uniform(seed, e, k, 2 * s + 1) < cpar[r + 2 + st, e]:
+                lost = True
+    if lost:
+        CI[i_ls + e, b] += 1
+        return 1
+    hd = CI[i_hd + e, b]
+    ln = CI[i_ln + e, b]
+    if delay <= 0.0:
+        # Every packet still in flight was sent earlier and would arrive later.
+        CI[i_dr + e, b] += ln
+        CI[i_ln + e, b] = 0
+        return 0
+    t_arr = t + delay
+    # Order is preserved per link: an earlier packet arriving after this one is dropped.
+    while ln > 0 and CF[o_qa + e * cap + (hd + ln - 1) % cap, b] >= t_arr:
+        ln -= 1
+        CI[i_dr + e, b] += 1
+    if ln == cap:
+        # Buffer full: the newest pending packet gives way to this newer one.
+        ln -= 1
+        CI[i_dr + e, b] += 1
+    slot = e * cap + (hd + ln) % cap
+    CF[o_qa + slot, b] = t_arr
+    CF[o_qs + slot, b] = t
+    o_own = held_offsets(N, m, d)[0]
+    for c in range(m):
+        CF[o_qv + slot * m + c, b] = H[o_own + i * m + c, b]
+    CI[i_ln + e, b] = ln + 1
+    if t_arr < CF[o_tn, b]:
+        CF[o_tn, b] = t_arr
+    return 2
+
+
+@jit()
+def _resum(rcv, b, H, net, dims):
+    # Receivers re-sum their held values in link order, so the sum never depends on history.
+    indptr, w = net[9], net[11]
+    N, m, d = dims[0], dims[2], dims[5]
+    o_agg, o_held = held_offsets(N, m, d)[1], held_offsets(N, m, d)[4]
+    for c in range(m):
+        s = 0.0
+        for f in range(indptr[rcv], indptr[rcv + 1]):
+            s += w[f] * H[o_held + f * m + c, b]
+        H[o_agg + rcv * m + c, b] = s
+    _refresh_constant(rcv, b, H, net, dims)
+
+
+@jit()
+def broadcast(i, b, t, X, H, net, dims, chan, CF, CI, ev, ev_count):
+    """Agent i of copy b sends its navigator output at time t.
+
+    The own value (own-broadcast form) is the value as sent. Each out-link gets it now (ideal
+    channel, and every broadcast at t = 0: the initial state is common knowledge) or through
+    the channel model."""
+    Cm, indptr, out_ptr, out_link = net[8], net[9], net[12], net[13]
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     o_xs = local_offsets(n, m, p)[2]
-    o_own, o_agg, o_tl, _, o_held = held_offsets(N, m, d)
+    o_own, _, o_tl, _, o_held = held_offsets(N, m, d)
     for c in range(m):
-        y = _ys(X, Cm, i, c, d, o_xs, n, b)
-        H[o_own + i * m + c, b] = y
-        for q in range(out_ptr[i], out_ptr[i + 1]):
-            H[o_held + out_link[q] * m + c, b] = y
+        H[o_own + i * m + c, b] = _ys(X, Cm, i, c, d, o_xs, n, b)
     H[o_tl + i, b] = t
     _refresh_constant(i, b, H, net, dims)
-    # Receivers re-sum their held values in link order, so the sum never depends on history.
+    channel = CF.shape[0] > 0
+    co = channel_offsets(dims[4], chan[2][0], m)
     for q in range(out_ptr[i], out_ptr[i + 1]):
-        rcv = _receiver(indptr, out_link[q], N)
+        e = out_link[q]
+        if channel:
+            if t > 0.0:
+                if _transmit(e, i, b, t, H, dims, chan, CF, CI) != 0:
+                    continue
+            else:
+                CI[co[8] + e, b] += 1
+            CF[co[3] + e, b] = t
+            CI[co[10] + e, b] += 1
+            if t > 0.0:
+                _record_event(ev, ev_count, t, i, b, e, t, H, o_own + i * m)
         for c in range(m):
-            s = 0.0
-            for f in range(indptr[rcv], indptr[rcv + 1]):
-                s += w[f] * H[o_held + f * m + c, b]
-            H[o_agg + rcv * m + c, b] = s
-        _refresh_constant(rcv, b, H, net, dims)
+            H[o_held + e * m + c, b] = H[o_own + i * m + c, b]
+        _resum(_receiver(indptr, e, N), b, H, net, dims)
+
+
+@jit()
+def deliver_due(b, t, H, net, dims, chan, CF, CI, ev, ev_count):
+    """Every packet of copy b whose arrival time is <= t reaches its receiver (the newest one
+    per link is held); records each delivery in ``ev``."""
+    E, m = dims[4], dims[2]
+    cap = chan[2][0]
+    co = channel_offsets(E, cap, m)
+    o_qv, o_qa, o_qs, o_hs, o_tn = co[0], co[1], co[2], co[3], co[4]
+    i_hd, i_ln, i_dv = co[6], co[7], co[10]
+    if CF[o_tn, b] > t:
+        return
+    indptr, src = net[9], net[10]
+    N, d = dims[0], dims[5]
+    o_held = held_offsets(N, m, d)[4]
+    tnext = math.inf
+    for e in range(E):
+        hd = CI[i_hd + e, b]
+        ln = CI[i_ln + e, b]
+        got = -1
+        while ln > 0 and CF[o_qa + e * cap + hd, b] <= t:
+            got = hd
+            _record_event(ev, ev_count, CF[o_qa + e * cap + hd, b], src[e], b, e,
+                          CF[o_qs + e * cap + hd, b], CF, o_qv + (e * cap + hd) * m)
+            CI[i_dv + e, b] += 1
+            hd = (hd + 1) % cap
+            ln -= 1
+        CI[i_hd + e, b] = hd
+        CI[i_ln + e, b] = ln
+        if got >= 0:
+            for c in range(m):
+                H[o_held + e * m + c, b] = CF[o_qv + (e * cap + got) * m + c, b]
+            CF[o_hs + e, b] = CF[o_qs + e * cap + got, b]
+            _resum(_receiver(indptr, e, N), b, H, net, dims)
+        if ln > 0 and CF[o_qa + e * cap + hd, b] < tnext:
+            tnext = CF[o_qa + e * cap + hd, b]
+    CF[o_tn, b] = tnext
 
 
 @jit()
@@ -493,7 +683,9 @@ def _finite(X, xmax, b0, nb, ok):
 
 
 @jit()
-def _record_event(ev, ev_count, t, i, b):
+def _record_event(ev, ev_count, t, i, b, link, t_send, V, vrow):
+    # Rows (time, sender, copy, link, send time, value (m)): link -1 for a broadcast, e for a
+    # delivery on link e; the value is read from rows vrow.. of V.
     if ev.shape[0] == 0:
         return
     k = ev_count[0]
@@ -501,6 +693,10 @@ def _record_event(ev, ev_count, t, i, b):
         ev[k, 0] = t
         ev[k, 1] = i
         ev[k, 2] = b
+        ev[k, 3] = link
+        ev[k, 4] = t_send
+        for c in range(ev.shape[1] - 5):
+            ev[k, 5 + c] = V[vrow + c, b]
     ev_count[0] = k + 1
 
 
@@ -514,13 +710,18 @@ def _max_phi(PHI, b, N):
 
 
 @jit()
-def _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count):
-    N = dims[0]
-    for i in range(N):
+def _send(i, b, t, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI):
+    broadcast(i, b, t, X, H, net, dims, chan, CF, CI, ev, ev_count)
+    bcount[i, b] += 1
+    o_own = held_offsets(dims[0], dims[2], dims[5])[0]
+    _record_event(ev, ev_count, t, i, b, -1, t, H, o_own + i * dims[2])
+
+
+@jit()
+def _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI):
+    for i in range(dims[0]):
         if PHI[i, b] >= 0.0:
-            broadcast(i, b, t, X, H, net, dims)
-            bcount[i, b] += 1
-            _record_event(ev, ev_count, t, i, b)
+            _send(i, b, t, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
 
 
 @jit()
@@ -531,20 +732,51 @@ def _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt):
 
 
 @jit()
-def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms, trig, lapnorm,
-                     PHI, G, tt, bcount, ev, ev_count, xmax, ok, callback):
-    """Advance copy b over one substep [t0, t0 + dt], firing every event inside it exactly.
+def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
+                     terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count, xmax, ok, chan, CF,
+                     CI, callback):
+    """Advance copy b over one substep [t0, t0 + dt] in pieces: each event inside it is located
+    and fired exactly, and the substep is split at each packet arrival.
 
-    On entry Xn[:, b] holds the full step from X[:, b] and some phi at its end is >= 0. Returns
-    False when the state diverged (X[:, b] then holds the last finite state)."""
+    ``have_full``: on entry Xn[:, b] holds the full step from X[:, b]. ``continuous``: the
+    trigger is checked inside the substep. Returns False when the state diverged (X[:, b] then
+    holds the last finite state)."""
     N = dims[0]
+    channel = CF.shape[0] > 0
+    o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
     t = t0
-    h = dt
+    t_end = t0 + dt
     tol = EVENT_TOL_REL * dt
+    ttol = TIME_TOL_REL * dt
+    full = have_full
     for _piece in range(1000000):
+        if channel and CF[o_tn, b] <= t + ttol:
+            deliver_due(b, t + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
+            full = False
+        h = t_end - t
+        if h <= tol:
+            break
+        if channel and CF[o_tn, b] < t_end - ttol:
+            h = CF[o_tn, b] - t
+        if not full:
+            tb[b] = t
+            rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+            _finite(Xn, xmax, b, 1, ok)
+            if not ok[b]:
+                return False
+        full = False
+        gc = -1.0
+        if continuous:
+            gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+        if gc < 0.0:
+            for r in range(X.shape[0]):
+                X[r, b] = Xn[r, b]
+            t = t + h
+            if t >= t_end - tol:
+                break
+            continue
         # Illinois (modified regula falsi) on g(tau) = max_i phi_i(RK4(X, tau)), g(0) < 0.
         ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
-        gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
         a = 0.0
         c = h
         side = 0
@@ -584,26 +816,16 @@ def _locate_and_step(b, t0, dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims, terms,
             for i in range(N):
                 if PHI[i, b] == best:
                     PHI[i, b] = 0.0
-        _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count)
-        h = (t0 + dt) - t
-        if h <= tol:
-            return True
-        tb[b] = t
-        rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
-        _finite(Xn, xmax, b, 1, ok)
-        if not ok[b]:
-            return False
-        if _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt) < 0.0:
-            for r in range(X.shape[0]):
-                X[r, b] = Xn[r, b]
-            return True
+        _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
+    if channel:
+        deliver_due(b, t_end + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
     return True
 
 
 @jit()
 def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                  lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts, tb,
-                  callback):
+                  lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn, K,
+                  Xs, W, ts, tb, callback):
     """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``)."""
     N = dims[0]
     S = X.shape[0]
@@ -611,6 +833,9 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     kind = trig[0]
     sample_every = trig[2]
     continuous = kind != TRIG_NONE and sample_every == 0
+    channel = CF.shape[0] > 0
+    o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
+    ttol = TIME_TOL_REL * dt
     Cm = net[8]
     PHI = np.empty((N, B))
     G = np.empty(B)
@@ -626,9 +851,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
         t = kstep[b] * dt
         for i in range(N):
             if force[i, b]:
-                broadcast(i, b, t, X, H, net, dims)
-                bcount[i, b] += 1
-                _record_event(ev, ev_count, t, i, b)
+                _send(i, b, t, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
     record = rec.shape[0] > 0
     if record:
         for r in range(S):
@@ -656,7 +879,13 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
             for b in range(b0, b0 + nb):
                 if _max_phi(PHI, b, N) >= 0.0:
                     fired[b] = 1
-        # Copies without an event take the full step (vectorised); the others are located.
+        if channel:
+            # A packet arriving inside the substep changes the held values there: the full
+            # step is not valid for that copy.
+            for b in range(b0, b0 + nb):
+                if CF[o_tn, b] < tb[b] + dt - ttol:
+                    fired[b] = 2
+        # Copies without an event take the full step (vectorised); the others go in pieces.
         for r in range(S):
             for b in range(b0, b0 + nb):
                 if ok[b] == 1 and fired[b] == 0 and status[b] == ST_RUNNING:
@@ -665,11 +894,14 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
             stepped[b] = 0
             if status[b] != ST_RUNNING:
                 continue
-            good = ok[b] == 1
-            if good and fired[b] == 1:
-                good = _locate_and_step(b, tb[b], dt, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
-                                        terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count,
-                                        xmax, ok, callback)
+            good = ok[b] == 1 or fired[b] == 2
+            if good and fired[b] != 0:
+                good = _locate_and_step(b, tb[b], dt, fired[b] == 1, continuous, X, Xn, K, Xs,
+                                        ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
+                                        tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
+                                        callback)
+            elif good and channel and CF[o_tn, b] <= tb[b] + dt + ttol:
+                deliver_due(b, tb[b] + dt + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
             if not good:
                 status[b] = ST_DIVERGED
                 continue
@@ -678,7 +910,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
             if kind != TRIG_NONE and sample_every > 0 and kstep[b] % sample_every == 0:
                 t1 = kstep[b] * dt
                 _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
-                _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count)
+                _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
         _errors(X, b0, nb, dims, Cm, E)
         for b in range(b0, b0 + nb):
             if stepped[b] == 1:
@@ -715,17 +947,18 @@ def _scratch(N, n, m, p, B):
 
 @jit()
 def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
-            bcount, acc, acc_agent, rec, ev, ev_count, callback):
+            bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, callback):
     """Advance every copy by nsub substeps of dt, firing the trigger's events exactly.
 
     ``force[i, b]`` makes agent i of copy b broadcast at the start. ``bcount`` (N, B) counts
     broadcasts, ``acc`` (6, B) accumulates [integral of e_nav, integral of e_real, max e_nav,
     max e_real, last e_nav, last e_real] (trapezoid on the substep grid), ``acc_agent`` (4N, B) the
     per-agent integrals and last values; ``rec`` (nsub + 1, S, B) records X when it has rows and
-    ``ev`` (cap, 3) records (t, agent, copy) of each broadcast when it has rows (``ev_count[0]``
-    counts them all, so ``ev_count[0] > cap`` means the buffer was too small). Copies whose
-    state leaves |x| <= xmax or turns non-finite stop with status ST_DIVERGED, keeping their last
-    finite state.
+    ``ev`` (cap, 5) records each broadcast and delivery (``_record_event``) when it has rows
+    (``ev_count[0]`` counts them all, so ``ev_count[0] > cap`` means the buffer was too small).
+    ``chan`` = (component table, per-link parameters, [buffer capacity]) and its state ``CF``,
+    ``CI`` (zero rows: the ideal channel). Copies whose state leaves |x| <= xmax or turns
+    non-finite stop with status ST_DIVERGED, keeping their last finite state.
     """
     N, n, m, p = dims[0], dims[1], dims[2], dims[3]
     B = X.shape[1]
@@ -734,17 +967,17 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
         # A literal width of 1 lets the compiler drop the inner loops over copies (and their
         # aliasing checks), which otherwise dominate a single copy's cost.
         advance_chunk(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts,
-                      tb, callback)
+                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
+                      K, Xs, W, ts, tb, callback)
     else:
         advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, Xn, K, Xs, W, ts,
-                      tb, callback)
+                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
+                      K, Xs, W, ts, tb, callback)
 
 
 @jit(parallel=True)
 def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count):
+                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI):
     """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
 
     Each thread works on contiguous copies of its columns (starting at column 0, which keeps
@@ -766,12 +999,14 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
             bc = np.ascontiguousarray(bcount[:, b0:b1])
             ac = np.ascontiguousarray(acc[:, b0:b1])
             aac = np.ascontiguousarray(acc_agent[:, b0:b1])
+            cfc = np.ascontiguousarray(CF[:, b0:b1])
+            cic = np.ascontiguousarray(CI[:, b0:b1])
             if rec.shape[0] > 0:
                 rc = np.ascontiguousarray(rec[:, :, b0:b1])
             else:
                 rc = np.zeros((0, X.shape[0], b1 - b0))
             advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
-                    ac, aac, rc, ev, ev_count, None)
+                    ac, aac, rc, ev, ev_count, chan, cfc, cic, None)
             X[:, b0:b1] = Xc
             H[:, b0:b1] = Hc
             kstep[b0:b1] = kc
@@ -779,5 +1014,7 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
             bcount[:, b0:b1] = bc
             acc[:, b0:b1] = ac
             acc_agent[:, b0:b1] = aac
+            CF[:, b0:b1] = cfc
+            CI[:, b0:b1] = cic
             if rec.shape[0] > 0:
                 rec[:, :, b0:b1] = rc

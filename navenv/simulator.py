@@ -13,6 +13,7 @@ import numpy as np
 
 from navenv import _build
 from navenv import _kernel as K
+from navenv.channels import Channel, links, make_channel
 from navenv.dynamics import local_layout
 from navenv._checks import integer_ratio, number
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
@@ -36,10 +37,74 @@ class BatchState:
     status: np.ndarray  # (B,) K.ST_RUNNING or K.ST_DIVERGED
     trig_rows: int = 0  # rows of Q that belong to the trigger
     terms: np.ndarray | None = None  # uncertainty term table with rows offset past the trigger's
+    chan: tuple | None = None  # the channel's kernel tables; None: the ideal channel
+    CF: np.ndarray | None = None  # channel state (``_kernel.channel_offsets``), floats
+    CI: np.ndarray | None = None  # and integers
 
     @property
     def B(self) -> int:
         return int(self.X.shape[1])
+
+    def channel_args(self) -> tuple:
+        """``(chan, CF, CI)`` for the kernel: zero-row arrays stand for the ideal channel."""
+        if self.chan is None:
+            B = self.B
+            return _NO_CHANNEL, np.zeros((0, B)), np.zeros((0, B), dtype=np.int64)
+        return self.chan, self.CF, self.CI
+
+
+_NO_CHANNEL = (np.zeros((0, 3), dtype=np.int64), np.zeros((0, 0)), np.ones(1, dtype=np.int64))
+
+
+@dataclass(frozen=True)
+class ChannelRows:
+    """Where each part of the channel state lives (``_kernel.channel_offsets``)."""
+
+    E: int
+    cap: int
+    m: int
+
+    def __post_init__(self):
+        off = _build.pure.channel_offsets(self.E, self.cap, self.m)
+        names = ("value", "arrival", "sent", "held_sent", "next", "nf", "head", "length",
+                 "count", "chain", "delivered", "lost", "dropped", "ni")
+        object.__setattr__(self, "off", dict(zip(names, off, strict=True)))
+
+    def floats(self, name: str) -> slice:
+        o = self.off
+        size = {"value": self.E * self.cap * self.m, "arrival": self.E * self.cap,
+                "sent": self.E * self.cap, "held_sent": self.E, "next": 1}[name]
+        return slice(o[name], o[name] + size)
+
+    def ints(self, name: str) -> slice:
+        return slice(0, 1) if name == "seed" else slice(self.off[name], self.off[name] + self.E)
+
+
+def attach_channel(state: BatchState, network: Network, channel: Channel | None, dt: float,
+                   seeds: np.ndarray) -> None:
+    """Give ``state`` the channel ``channel`` (None: ideal) with one seed per copy."""
+    if channel is None:
+        state.chan = state.CF = state.CI = None
+        return
+    table, cpar = channel.tables(network)
+    cap = channel.capacity(dt)
+    rows = ChannelRows(network.graph.num_links, cap, network.m)
+    state.chan = (table, cpar, np.array([cap], dtype=np.int64))
+    state.CF = np.zeros((rows.off["nf"], state.B))
+    state.CI = np.zeros((rows.off["ni"], state.B), dtype=np.int64)
+    reset_channel(state, rows, np.arange(state.B), seeds)
+
+
+def channel_rows(state: BatchState, network: Network) -> ChannelRows:
+    return ChannelRows(network.graph.num_links, int(state.chan[2][0]), network.m)
+
+
+def reset_channel(state: BatchState, rows: ChannelRows, idx: np.ndarray, seeds) -> None:
+    """Empty links, zeroed counters and new seeds for copies ``idx`` (before t = 0)."""
+    state.CF[:, idx] = 0.0
+    state.CF[rows.floats("next"), idx] = np.inf
+    state.CI[:, idx] = 0
+    state.CI[0, idx] = np.asarray(seeds, dtype=np.int64) & 0xFFFFFFFF
 
 
 def held_rows(network: Network) -> int:
@@ -107,8 +172,9 @@ def advance(
     """Advance every copy of ``state`` in place by ``nsub`` substeps of ``dt``.
 
     Returns ``(counters, rec, events)``: ``rec`` (nsub + 1, S, B) when ``record``, and the
-    broadcast events (time, agent, copy) when ``events_capacity > 0`` (the buffer grows and the
-    call is repeated from a copy of the state when it was too small).
+    events (time, sender, copy, link, send time) when ``events_capacity > 0``: broadcasts with
+    link -1 and, under a channel, deliveries (the buffer grows and the call is repeated from a
+    copy of the state when it was too small).
     """
     pk = network.packed
     N, B = network.N, state.B
@@ -126,13 +192,14 @@ def advance(
         if cap:
             # Only a recorded call can need a rerun (a too-small event buffer).
             snapshot = (state.X.copy(), state.H.copy(), state.kstep.copy(), state.status.copy())
+            ch_snap = None if state.chan is None else (state.CF.copy(), state.CI.copy())
             c_snap = (counters.bcount.copy(), counters.acc.copy(), counters.acc_agent.copy())
-        ev = np.zeros((cap, 3))
+        ev = np.zeros((cap, 5 + network.m))
         ev_count = np.zeros(1, dtype=np.int64)
         args = (
             nsub, dt, state.X, state.H, state.Q, state.kstep, state.status, force, pk.net,
             pk.dims, state.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
-            counters.acc_agent, rec, ev, ev_count,
+            counters.acc_agent, rec, ev, ev_count, *state.channel_args(),
         )  # fmt: skip
         if cb is not None:
             _build.pure.advance(*args, cb)
@@ -144,6 +211,8 @@ def advance(
             return counters, rec, ev[: ev_count[0]]
         # The event buffer was too small: restore and run again with room for all of them.
         state.X[...], state.H[...], state.kstep[...], state.status[...] = snapshot
+        if ch_snap is not None:
+            state.CF[...], state.CI[...] = ch_snap
         counters.bcount[...], counters.acc[...], counters.acc_agent[...] = c_snap
         cap = int(ev_count[0]) + 16
 
@@ -177,6 +246,13 @@ class Trajectory:
     network: Network = field(repr=False)
     trigger: Trigger = field(repr=False)
     _acc: np.ndarray = field(repr=False)
+    channel: Channel | None = None
+    #: Under a channel: ``(arrival time, sender, receiver, send time, value (m,))`` of each
+    #: delivered packet after t = 0, in time order (at t = 0 every value arrives at once).
+    deliveries: list = field(default_factory=list, repr=False)
+    #: The value sent with each of ``broadcasts`` (K, m).
+    broadcast_values: np.ndarray | None = field(default=None, repr=False)
+    _link_counts: dict | None = field(default=None, repr=False)
 
     @property
     def broadcast_times(self) -> np.ndarray:
@@ -204,7 +280,68 @@ class Trajectory:
             "real_nav_error_mean": float(mean(self._acc[1])),
             "diverged": bool(self.diverged),
             "t_end": float(self.t[-1]),
+            **self.channel_metrics(),
         }
+
+    def channel_metrics(self) -> dict:
+        """Packets per link summed over links (sent = delivered + lost + dropped + in flight;
+        the t = 0 broadcasts included), and the age ``t - send time`` of the held values
+        (time average and maximum over links). Empty without a channel."""
+        c = self._link_counts
+        if c is None:
+            return {}
+        age_mean, age_max = self.held_age()
+        return {
+            "packets_sent": int(c["count"].sum()),
+            "packets_delivered": int(c["delivered"].sum()),
+            "packets_lost": int(c["lost"].sum()),
+            "packets_dropped": int(c["dropped"].sum()),
+            "packets_in_flight": int(c["length"].sum()),
+            "held_age_mean": age_mean,
+            "held_age_max": age_max,
+        }
+
+    def receiver_gap(self) -> np.ndarray:
+        """(T, E): ``||y_j^s(t) - yhat_{j->i}(t)||_inf`` on each link j -> i (``links``) at each
+        time of ``t``: how far the value a receiver holds is from the sender's navigator."""
+        pairs = links(self.network)
+        tol = K.TIME_TOL_REL * self.dt
+        arrivals = [[] for _ in pairs]
+        index = {pair: e for e, pair in enumerate(pairs)}
+        values = self.broadcast_values
+        for k, (t, i) in enumerate(self.broadcasts):
+            for e, (snd, _) in enumerate(pairs):
+                if snd == i and (t == 0.0 or self.channel is None):
+                    arrivals[e].append((t, values[k]))
+        for t_arr, snd, rcv, _, value in self.deliveries:
+            arrivals[index[(snd, rcv)]].append((t_arr, value))
+        ys = self.navigator.y
+        gap = np.zeros((self.t.size, len(pairs)))
+        for e, (snd, _) in enumerate(pairs):
+            times = np.array([a[0] for a in arrivals[e]])
+            held = np.stack([a[1] for a in arrivals[e]])
+            k = np.searchsorted(times - tol, self.t, side="right") - 1
+            gap[:, e] = np.abs(ys[:, snd, :] - held[k]).max(axis=1)
+        return gap
+
+    def held_age(self) -> tuple[float, float]:
+        """Time average (over links and [0, t_end]) and maximum of the held values' age."""
+        E = self.network.graph.num_links
+        T = float(self.t[-1])
+        if E == 0 or T <= 0:
+            return 0.0, 0.0
+        index = {pair: e for e, pair in enumerate(links(self.network))}
+        # Per link the age is t - s_k between arrivals; every link holds a t = 0 value first.
+        sent = [[(0.0, 0.0)] for _ in range(E)]
+        for t_arr, snd, rcv, t_send, _ in self.deliveries:
+            sent[index[(snd, rcv)]].append((t_arr, t_send))
+        total, worst = 0.0, 0.0
+        for pieces in sent:
+            for k, (a, s) in enumerate(pieces):
+                b = pieces[k + 1][0] if k + 1 < len(pieces) else T
+                total += 0.5 * ((b - s) ** 2 - (a - s) ** 2)
+                worst = max(worst, b - s)
+        return total / (E * T), worst
 
 
 def _check_number(value, name: str) -> float:
@@ -258,8 +395,9 @@ def simulate(
         Horizon; ``t_final / dt`` must be an integer.
     dt : float
         RK4 substep (default 1e-3).
-    channel : None
-        Reserved for imperfect communication (only the ideal channel exists).
+    channel : Channel, str or None
+        Delay and loss per directed link (``navenv.channels``, or a name such as
+        ``"delay:0.05+bernoulli:0.1"``); None: every broadcast arrives at once.
     seed : int, optional
         Draws the uncertainty's parameters when it is a family (``Uniform`` parameters).
     xmax : float
@@ -270,8 +408,7 @@ def simulate(
         raise ArgumentTypeError(f"network: expected a navenv Network, got {network!r}")
     if not isinstance(trigger, Trigger):
         raise ArgumentTypeError(f"trigger: expected a navenv.triggers Trigger, got {trigger!r}")
-    if channel is not None:
-        raise InvalidArgumentError("channel: only the ideal channel (None) is available")
+    channel = make_channel(channel)
     t_final = _check_number(t_final, "t_final")
     dt = _check_number(dt, "dt")
     xmax = _check_number(xmax, "xmax")
@@ -280,10 +417,14 @@ def simulate(
     trigger.check(network)
     x = check_x0(network, x0)
     N, n, m, p = network.N, network.n, network.m, network.p
-    rng = np.random.default_rng(seed)
+    seeds = np.random.SeedSequence(seed)
+    rng = np.random.default_rng(seeds)
     trig_params = trigger.params(N)
     state = initial_state(network, x[None], network.sample_uncertainty(rng)[None], trig_params.size)
     set_trigger(state, trigger, N)
+    if channel is not None:
+        # A stream of its own: the channel's draws do not depend on the uncertainty's.
+        attach_channel(state, network, channel, dt, seeds.spawn(1)[0].generate_state(1))
     force = np.ones((N, 1), dtype=np.bool_)
     counters, rec, ev = advance(
         network, state, nsub, dt, trigger, force=force, record=True,
@@ -299,13 +440,33 @@ def simulate(
         return Signals(xs, np.einsum("imn,tin->tim", C, xs))
 
     # Broadcasts count on [0, t_final): one at the final instant would inform nothing.
-    ev = ev[ev[:, 0] < nsub * dt - K.TIME_TOL_REL * dt]
-    order = np.lexsort((ev[:, 1], ev[:, 0]))
-    broadcasts = [(float(ev[k, 0]), int(ev[k, 1])) for k in order]
+    sends = ev[(ev[:, 3] < 0) & (ev[:, 0] < nsub * dt - K.TIME_TOL_REL * dt)]
+    sends = sends[np.lexsort((sends[:, 1], sends[:, 0]))]
+    broadcasts = [(float(t), int(i)) for t, i in sends[:, :2]]
+    deliveries = _deliveries(network, ev[ev[:, 3] >= 0])
     dob = {key: np.ascontiguousarray(rec[:, :, lay[key]]) for key in ("xhat", "zeta", "eta")}
     return Trajectory(
         t=np.arange(T) * dt, ideal=layer("x_id"), navigator=layer("x_s"), real=layer("x"), dob=dob,
         broadcasts=broadcasts, diverged=bool(state.status[0] == K.ST_DIVERGED), dt=dt,
-        network=network, trigger=trigger, _acc=counters.acc[:, 0].copy(),
+        network=network, trigger=trigger, _acc=counters.acc[:, 0].copy(), channel=channel,
+        deliveries=deliveries, _link_counts=_link_counts(state, network),
+        broadcast_values=np.ascontiguousarray(sends[:, 5:]),
     )  # fmt: skip
+
+
+def _deliveries(network: Network, ev: np.ndarray) -> list:
+    pairs = links(network)
+    order = np.lexsort((ev[:, 3], ev[:, 0]))
+    return [(float(ev[k, 0]), *pairs[int(ev[k, 3])], float(ev[k, 4]), ev[k, 5:].copy())
+            for k in order]
+
+
+def _link_counts(state: BatchState, network: Network) -> dict | None:
+    if state.chan is None:
+        return None
+    rows = channel_rows(state, network)
+    counts = {key: state.CI[rows.ints(key), 0].copy()
+              for key in ("count", "delivered", "lost", "dropped", "length")}
+    counts["held_sent"] = state.CF[rows.floats("held_sent"), 0].copy()
+    return counts
 

@@ -197,26 +197,37 @@ class Event(Trigger):
     r"""The paper's distributed trigger: broadcast when :math:`\|y_i^s - \hat y_i^s\|_\infty`
     reaches :math:`\varepsilon_i` (a number or one per agent; :math:`\varepsilon_i > 0`).
 
-    ``eps_low`` is reserved for the delay-tolerant variant (imperfect channels).
+    ``eps_low`` (``0 < eps_low < eps``) makes it the delay-tolerant trigger of MODEL.md
+    section 4: it fires at ``eps_low``, and ``eps`` is the gap the receivers are promised while
+    a packet travels (``navenv.channels.delay_tolerance``).
     """
 
     kind = K.TRIG_EVENT
 
     def __init__(self, eps, *, eps_low=None) -> None:
         self.eps = _per_agent(eps, "eps")
+        self.eps_low = None
         if eps_low is not None:
-            raise InvalidArgumentError(
-                "eps_low: the delay-tolerant trigger needs a channel model, which this version "
-                "does not have yet; leave eps_low=None"
-            )
+            low = _per_agent(eps_low, "eps_low")
+            if np.any(np.asarray(low) >= np.asarray(self.eps)):
+                raise InvalidArgumentError(
+                    f"eps_low: must be below eps (the gap promised to receivers), got "
+                    f"eps_low={eps_low!r} and eps={eps!r}"
+                )
+            self.eps_low = low
 
     gap_threshold = True
 
+    @property
+    def firing_level(self):
+        """The threshold the gap is compared with: ``eps_low`` when given, else ``eps``."""
+        return self.eps if self.eps_low is None else self.eps_low
+
     def params(self, N):
-        return _column(self.eps, N, "eps")[:, None].copy()
+        return _column(self.firing_level, N, "eps")[:, None].copy()
 
     def threshold(self, t, lap_hat_inf=None, *, N=None):
-        eps = np.asarray(self.eps, dtype=np.float64)
+        eps = np.asarray(self.firing_level, dtype=np.float64)
         shape = self._agent_shape(t, None, None, lap_hat_inf, N if N is not None else eps.size)
         return np.broadcast_to(eps, shape).copy()
 
@@ -226,7 +237,9 @@ class Event(Trigger):
         return gap - self.threshold(t, lap_hat_inf, N=gap.shape[-1])
 
     def __repr__(self):
-        return f"Event({self.eps!r})"
+        if self.eps_low is None:
+            return f"Event({self.eps!r})"
+        return f"Event({self.eps!r}, eps_low={self.eps_low!r})"
 
 
 class DecayingEvent(Trigger):

@@ -28,6 +28,19 @@ Conventions (documented so that the simulator can be compared with them):
 * agents whose condition is met within ``simultaneous_tol`` of the firing instant broadcast at
   that same instant; when a broadcast changes another agent's threshold (state-dependent trigger)
   so that its condition is already met, that agent broadcasts at the same instant too (cascade).
+
+Imperfect channels (``delay=`` and/or ``lost=``; MODEL.md section 4). Each directed link
+``j -> i`` (``a[i, j] = 1``) holds its own value ``yhat_{j->i}``: agent ``j``'s broadcast sent at
+``t_s`` reaches ``i`` at ``t_s + D_{j->i}`` (a constant per link) unless the link's deterministic
+loss rule drops it, and ``i`` holds it (zero-order hold) until a newer packet arrives; a packet
+that would arrive at or after a newer one on the same link is dropped (order kept per link). The
+``N`` broadcasts at ``t = 0`` reach every link at once and are never lost. The sender uses its
+own value as sent: ``u_s,i = sum_j a_ij (yhat_{j->i} - yhat_i)`` (``"own"``) or
+``sum_j a_ij (yhat_{j->i} - x_s,i)`` (``"ideal"``), and its trigger compares ``x_s,i`` with its own
+``yhat_i``. The integration is restarted at every broadcast AND at every arrival instant (the
+held values change there), each arrival being a scheduled segment end. Supported for the
+``event``, ``decaying`` and ``periodic`` triggers (the others read neighbours' held values in
+ways this oracle does not model).
 """
 
 from __future__ import annotations
@@ -292,6 +305,8 @@ def reference_simulate(
     method: str = "RK45",
     simultaneous_tol: float = 1e-12,
     max_segments: int = 200_000,
+    delay: Any = None,
+    lost: Any = None,
 ) -> dict[str, Any]:
     """Simulate ideal model, navigator and DOB-controlled real plant of the scalar scenario.
 
@@ -305,7 +320,20 @@ def reference_simulate(
       broadcast instant; ``compensator`` the DOB state ``p``), from dense output;
     * ``broadcast_values``: list of ``(time, agent, value)``;
     * ``segment_bounds``: list of ``(t_start, t_end)`` of every ``solve_ivp`` call;
-    * ``n_segments``: the number of ``solve_ivp`` calls.
+    * ``n_segments``: the number of ``solve_ivp`` calls;
+    * ``links``: ``(sender, receiver)`` of every directed link, sorted by receiver then sender;
+    * ``held_links``: array ``(len(t), len(links))``, the value each link's receiver holds at
+      ``t`` (the new value at an arrival instant; without a channel the sender's ``held``);
+    * ``deliveries``: list of ``(arrival time, sender, receiver, send time, value)`` of every
+      packet delivered after ``t = 0`` on ``[0, t_final]``, sorted by arrival time then link
+      (empty without a channel; a zero-delay link delivers at the send instant).
+
+    Channel (both default to ``None``: every broadcast arrives at once, the original oracle):
+
+    * ``delay``: a number ``D >= 0`` (every link) or a dict ``{(sender, receiver): D}`` (links not
+      named: 0), the constant delay of every packet on the link;
+    * ``lost``: a collection of ``(sender, receiver)`` links on which every packet after ``t = 0``
+      is lost, or a deterministic predicate ``lost(sender, receiver, t_send) -> bool``.
     """
     a = adjacency_matrix(adjacency)
     n = a.shape[0]
@@ -324,11 +352,27 @@ def reference_simulate(
     omega = float(omega)
     trig = _Trigger(trigger, n, lap)
     own = consensus_form == "own"
+    link_list = [(j, i) for i in range(n) for j in range(n) if a[i, j]]
+    channel = delay is not None or lost is not None
+    if channel:
+        if trig.kind not in ("event", "decaying", "periodic"):
+            raise ValueError(
+                f"delay/lost: supported for the event, decaying and periodic triggers, not "
+                f"{trig.kind!r}"
+            )
+        link_delay = _link_delays(delay, link_list)
+        link_lost = _link_loss(lost, link_list)
 
-    def make_rhs(yhat: np.ndarray) -> Callable[[float, np.ndarray], np.ndarray]:
+    def make_rhs(
+        yhat: np.ndarray, link_sum: np.ndarray | None = None
+    ) -> Callable[[float, np.ndarray], np.ndarray]:
         yhat = yhat.copy()
-        us_own = a @ yhat - deg * yhat  # = -Lap yhat
-        a_yhat = a @ yhat
+        if link_sum is None:  # ideal channel: every link holds the sender's own value
+            us_own = a @ yhat - deg * yhat  # = -Lap yhat
+            a_yhat = a @ yhat
+        else:  # link_sum[i] = sum_j a_ij yhat_{j->i}
+            a_yhat = np.asarray(link_sum, dtype=float).copy()
+            us_own = a_yhat - deg * yhat
 
         def rhs(t: float, z: np.ndarray) -> np.ndarray:
             xid = z[:n]
@@ -358,9 +402,10 @@ def reference_simulate(
     yhat = x0.copy()
     broadcast_values: list[tuple[float, int, float]] = [(0.0, i, float(x0[i])) for i in range(n)]
     segments: list[tuple[float, float, Any]] = []
+    link_sum: np.ndarray | None = None  # sum over in-links of the held values (channel only)
 
     def run_segment(t0: float, t1: float, z0: np.ndarray, events: Any) -> Any:
-        sol = solve_ivp(make_rhs(yhat), (t0, t1), z0, events=events, **ivp_kw)
+        sol = solve_ivp(make_rhs(yhat, link_sum), (t0, t1), z0, events=events, **ivp_kw)
         if sol.status == -1:
             raise RuntimeError(f"solve_ivp failed on [{t0}, {t1}]: {sol.message}")
         segments.append((t0, float(sol.t[-1]), sol.sol))
@@ -368,7 +413,95 @@ def reference_simulate(
             raise RuntimeError(f"more than {max_segments} segments (Zeno behaviour?)")
         return sol
 
-    if trig.kind == "periodic":
+    # per-link history of held values: (arrival time, value), the t = 0 broadcasts first
+    link_history: list[list[tuple[float, float]]] = [[(0.0, float(x0[j]))] for j, _ in link_list]
+    deliveries: list[tuple[float, int, int, float, float]] = []
+
+    if channel:
+        # link_held[e]: the value link e = (j -> i) holds; pending: the packets in flight as
+        # [arrival, link, send time, value], sorted by arrival.
+        link_held = np.array([x0[j] for j, _ in link_list], dtype=float)
+        receiver = np.array([i for _, i in link_list], dtype=int)
+        out_links = [[e for e, (j, _) in enumerate(link_list) if j == s] for s in range(n)]
+        pending: list[list[Any]] = []
+        time_tol = 1e-12 * max(1.0, t_final)  # arrivals this close to a segment end are due
+
+        def resum() -> np.ndarray:
+            return np.bincount(receiver, weights=link_held, minlength=n).astype(float)
+
+        def arrive(t_arr: float, e: int, t_send: float, value: float) -> None:
+            link_held[e] = value
+            link_history[e].append((t_arr, value))
+            deliveries.append((t_arr, link_list[e][0], link_list[e][1], t_send, value))
+
+        def transmit(t_send: float, sender: int, value: float) -> None:
+            for e in out_links[sender]:
+                if link_lost(e, t_send):
+                    continue
+                t_arr = t_send + link_delay[e]
+                # order kept per link: a pending packet arriving at or after this one is dropped
+                pending[:] = [q for q in pending if q[1] != e or q[0] < t_arr]
+                if link_delay[e] == 0.0:
+                    arrive(t_send, e, t_send, value)
+                else:
+                    pending.append([t_arr, e, t_send, value])
+            pending.sort(key=lambda q: (q[0], q[1]))
+
+        def deliver_due(t: float) -> None:
+            due = [q for q in pending if q[0] <= t + time_tol]
+            pending[:] = [q for q in pending if q[0] > t + time_tol]
+            for t_arr, e, t_send, value in due:  # arrival order: the newest per link is held
+                arrive(t_arr, e, t_send, value)
+
+        link_sum = resum()
+        t_now = 0.0
+        k_round = 1  # the next periodic round is k_round * T
+        while True:
+            t_arr_next = pending[0][0] if pending else np.inf
+            if trig.kind == "periodic":
+                t_round = k_round * trig.period
+                t_stop = min(t_round, t_arr_next, t_final)
+                events = None
+            else:
+                t_round = np.inf
+                t_stop = min(t_arr_next, t_final)
+                events = trig.event_functions(yhat)
+            sol = run_segment(t_now, t_stop, z, events)
+            t_now = float(sol.t[-1])
+            z = sol.y[:, -1].copy()
+            xs = z[n : 2 * n]
+            if sol.status == 1:  # a trigger event inside the segment
+                if not t_now < t_final:
+                    break
+                located = {i for i, te in enumerate(sol.t_events) if te.size}
+                phi = trig.conditions(t_now, xs, yhat)
+                new = located | {i for i in range(n) if phi[i] >= -simultaneous_tol}
+                fired: set[int] = set()
+                while new:  # cascade (a no-op for thresholds that ignore held values)
+                    for i in new:
+                        yhat[i] = xs[i]
+                    fired |= new
+                    phi = trig.conditions(t_now, xs, yhat)
+                    new = {i for i in range(n) if i not in fired and phi[i] >= -simultaneous_tol}
+                deliver_due(t_now)
+                for i in sorted(fired):
+                    yhat[i] = xs[i]
+                    broadcast_values.append((t_now, i, float(xs[i])))
+                    transmit(t_now, i, float(xs[i]))
+            else:
+                deliver_due(t_now)
+                if t_stop == t_round and t_round < t_final - 1e-12 * max(1.0, t_final):
+                    yhat = xs.copy()
+                    for i in range(n):
+                        broadcast_values.append((t_now, i, float(yhat[i])))
+                        transmit(t_now, i, float(yhat[i]))
+                    k_round += 1
+                elif t_stop == t_round:
+                    k_round += 1
+            link_sum = resum()
+            if not t_now < t_final:
+                break
+    elif trig.kind == "periodic":
         period = trig.period
         k = 0
         while True:
@@ -440,7 +573,19 @@ def reference_simulate(
         idx = np.searchsorted(times, t_out, side="right") - 1
         held[:, i] = values[idx]
 
+    held_links = np.empty((t_out.size, len(link_list)))
+    for e, (j, _) in enumerate(link_list):
+        if channel:
+            times = np.array([h[0] for h in link_history[e]])
+            values = np.array([h[1] for h in link_history[e]])
+            idx = np.searchsorted(times, t_out, side="right") - 1
+            held_links[:, e] = values[idx]
+        else:
+            held_links[:, e] = held[:, j]
+
     broadcast_values.sort(key=lambda b: (b[0], b[1]))
+    link_order = {pair: e for e, pair in enumerate(link_list)}
+    deliveries.sort(key=lambda d: (d[0], link_order[(d[1], d[2])]))
     return {
         "broadcasts": [(b[0], b[1]) for b in broadcast_values],
         "broadcast_values": broadcast_values,
@@ -452,7 +597,45 @@ def reference_simulate(
         "held": held,
         "segment_bounds": [(s[0], s[1]) for s in segments],
         "n_segments": len(segments),
+        "links": list(link_list),
+        "held_links": held_links,
+        "deliveries": deliveries,
     }
+
+
+def _link_delays(delay: Any, link_list: list[tuple[int, int]]) -> np.ndarray:
+    """Constant delay of each link from a number or ``{(sender, receiver): D}`` (others 0)."""
+    out = np.zeros(len(link_list))
+    if delay is None:
+        return out
+    if isinstance(delay, dict):
+        index = {pair: e for e, pair in enumerate(link_list)}
+        for key, value in delay.items():
+            pair = (int(key[0]), int(key[1]))
+            if pair not in index:
+                raise ValueError(
+                    f"delay: no link {pair[0]} -> {pair[1]} (keys are (sender, receiver))"
+                )
+            out[index[pair]] = float(value)
+    else:
+        out[:] = float(delay)
+    if not np.all(np.isfinite(out)) or np.any(out < 0):
+        raise ValueError(f"delay must be finite and >= 0, got {delay!r}")
+    return out
+
+
+def _link_loss(lost: Any, link_list: list[tuple[int, int]]) -> Callable[[int, float], bool]:
+    """``lost(e, t_send)`` from None, a collection of ``(sender, receiver)`` or a predicate."""
+    if lost is None:
+        return lambda e, t_send: False
+    if callable(lost):
+        return lambda e, t_send: bool(lost(link_list[e][0], link_list[e][1], t_send))
+    pairs = {(int(p[0]), int(p[1])) for p in lost}
+    unknown = pairs - set(link_list)
+    if unknown:
+        raise ValueError(f"lost: no such links {sorted(unknown)} (pairs are (sender, receiver))")
+    dead = {e for e, pair in enumerate(link_list) if pair in pairs}
+    return lambda e, t_send: e in dead
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,7 +7,8 @@ rewards, flags and infos, hashed) in the same process, in a fresh process, after
 seeds differ. ``simulate`` is deterministic across processes too. A design that violates (17)
 badly (paper_II, omega = 0.5, x0 = (5, -5, 5, -5)) ends the episode with termination,
 ``diverged``, the divergence penalty and finite numbers, and ``simulate`` stops there. A PPO run
-resumed from a checkpoint is compared with an uninterrupted one.
+stopped just after a checkpoint and resumed from it ends bit-identical to an uninterrupted one
+(more in tests/test_ppo_resume.py).
 """
 
 from __future__ import annotations
@@ -330,48 +331,150 @@ def test_divergent_design_stops_simulate_with_finite_arrays():
 # ---------------------------------------------------------------------------------------------
 # Training: stopped at a checkpoint and resumed
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.xfail(
-    reason="train/ppo.py cannot resume bit-identically: a checkpoint (AtomicCheckpoint, "
-    "written from _on_step while a rollout is being collected) holds only the model zip and "
-    "the VecNormalize statistics, not the env core's state (BatchState, per-copy RNGs, step "
-    "counters), VecMonitor's episode accumulators, PPO's _last_obs / _last_episode_starts, the "
-    "rollout just collected or the torch / numpy RNG states; PPO.load discards _last_obs, so "
-    "learn(reset_num_timesteps=False) restarts from env.reset(); and train() has no resume "
-    "entry point",
-    strict=True,
-    raises=AssertionError,
-)
-def test_training_resumed_from_a_checkpoint_ends_bit_identical(tmp_path):
-    pytest.importorskip("stable_baselines3")
+#: Three rollouts of 6 decisions x 2 copies x 4 agents = 48 timesteps; 8-decision episodes, so
+#: the checkpoints (at 48 and 96) and the stop fall in the middle of episodes.
+RESUME_CFG = {"total_timesteps": 144, "num_envs": 2, "max_cycles": 8, "n_steps": 6,
+              "batch_size": 24, "n_epochs": 2, "net_arch": [8], "eval_every": 48,
+              "eval_episodes": 1, "checkpoint_every": 48, "progress_bar": False,
+              "baselines": False, "seed": 3}  # fmt: skip
+
+
+class Crash(Exception):
+    """The stop of a run (raised right after a checkpoint was written)."""
+
+
+def crash_after_first_checkpoint(monkeypatch) -> None:
+    """Make the next training run stop as if killed just after its first resumable
+    checkpoint is on disk."""
+    import train.ppo as ppo
+
+    write = ppo._write_checkpoint
+
+    def write_then_crash(path, state):
+        write(path, state)
+        raise Crash(str(path))
+
+    monkeypatch.setattr(ppo, "_write_checkpoint", write_then_crash)
+
+
+def assert_tree_equal(a, b, where: str = "") -> None:
+    """Bit equality of nested dicts / lists of tensors, arrays and plain values."""
     torch = pytest.importorskip("torch")
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.dtype == b.dtype, where
+        assert torch.equal(a, b), where
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray) and a.dtype == b.dtype, where
+        assert np.array_equal(a, b), where
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), where
+        for k in a:
+            assert_tree_equal(a[k], b[k], f"{where}/{k}")
+    elif isinstance(a, list | tuple):
+        assert isinstance(b, list | tuple) and len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_tree_equal(x, y, f"{where}[{k}]")
+    elif isinstance(a, float) and a != a:  # NaN
+        assert isinstance(b, float) and b != b, where
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
+
+
+def assert_same_training(a: Path, b: Path, total: int = 144) -> None:
+    """Runs ``a`` and ``b`` ended bit-identical: parameters, optimizer, counters, episode
+    statistics, VecNormalize statistics, evaluations and the weights of ``b``'s checkpoints."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from train.ppo import PPOConfig, env_kwargs, train
-    from train.vecenv import NCSVecEnv
-
-    # Two rollouts of 8 steps x 2 copies x 4 agents = 64 timesteps; a checkpoint after one.
-    cfg = PPOConfig(total_timesteps=128, num_envs=2, max_cycles=8, n_steps=8, batch_size=32,
-                    n_epochs=2, net_arch=[8], eval_every=0, eval_episodes=1,
-                    checkpoint_every=64, progress_bar=False, baselines=False, seed=3,
-                    run_dir=str(tmp_path / "full"))  # fmt: skip
-    full = train(cfg)
-    ckpt = full / "checkpoints"
-    if not (ckpt / "model_64_steps.zip").is_file():
-        pytest.fail(f"no checkpoint at 64 steps: {sorted(p.name for p in ckpt.iterdir())}")
-
-    # Resume with what train/ppo.py and SB3 offer: the checkpointed model and statistics.
-    venv = VecMonitor(NCSVecEnv(cfg.num_envs, threads=cfg.threads, **env_kwargs(cfg)))
-    venv = VecNormalize.load(str(ckpt / "vecnormalize_64_steps.pkl"), venv)
-    model = PPO.load(ckpt / "model_64_steps.zip", env=venv, device="cpu")
-    if model.num_timesteps != 64:
-        pytest.fail(f"the checkpoint is at {model.num_timesteps} timesteps, not 64")
-    model.learn(total_timesteps=64, reset_num_timesteps=False)
-    if model.num_timesteps != 128:
-        pytest.fail(f"the resumed run ended at {model.num_timesteps} timesteps, not 128")
-
-    resumed = model.policy.state_dict()
-    uninterrupted = PPO.load(full / "model.zip", device="cpu").policy.state_dict()
-    assert resumed.keys() == uninterrupted.keys()
-    differ = [k for k in resumed if not torch.equal(resumed[k], uninterrupted[k])]
+    ma, mb = (PPO.load(d / "model.zip", device="cpu") for d in (a, b))
+    assert ma.num_timesteps == mb.num_timesteps == total
+    assert ma._n_updates == mb._n_updates
+    pa, pb = ma.policy.state_dict(), mb.policy.state_dict()
+    assert pa.keys() == pb.keys()
+    differ = [k for k in pa if not torch_equal(pa[k], pb[k])]
     assert not differ, f"parameters that differ after resuming: {differ}"
+    assert_tree_equal(ma.policy.optimizer.state_dict(), mb.policy.optimizer.state_dict(), "adam")
+    assert [(e["r"], e["l"]) for e in ma.ep_info_buffer] == [
+        (e["r"], e["l"]) for e in mb.ep_info_buffer]  # fmt: skip
+    assert (a / "vecnormalize.pkl").exists() == (b / "vecnormalize.pkl").exists()
+    if (a / "vecnormalize.pkl").exists():
+        va, vb = (pickle.loads((d / "vecnormalize.pkl").read_bytes()) for d in (a, b))
+        for rms in ("obs_rms", "ret_rms"):
+            ra, rb = getattr(va, rms), getattr(vb, rms)
+            assert_tree_equal([ra.mean, ra.var, ra.count], [rb.mean, rb.var, rb.count], rms)
+    assert (a / "evaluations.json").read_bytes() == (b / "evaluations.json").read_bytes()
+    # Every checkpoint ``b`` wrote (a run resumed elsewhere writes only the later ones).
+    ca, cb = ({p.name for p in (d / "checkpoints").glob("*")} for d in (a, b))
+    assert cb <= ca, cb - ca
+    for name in sorted(cb):
+        if name.startswith("model_"):
+            wa, wb = (PPO.load(d / "checkpoints" / name, device="cpu") for d in (a, b))
+            assert_tree_equal(wa.policy.state_dict(), wb.policy.state_dict(), name)
+    ja, jb = (json.loads((d / "config.json").read_text()) for d in (a, b))
+    assert {**ja, "run_dir": None} == {**jb, "run_dir": None}
+
+
+def core_snapshot(core) -> dict:
+    """What changes in an ``NCSCore`` as it steps: the batch state, the copies' generators,
+    the counters and accumulators (its configuration is fixed)."""
+    out = {}
+    for k, v in vars(core).items():
+        if k == "_rngs":
+            out[k] = [g.bit_generator.state for g in v]
+        elif k == "state":
+            out[k] = dict(vars(v))
+        elif isinstance(v, np.ndarray | int | float | bool | str | list):
+            out[k] = v
+    return out
+
+
+def torch_equal(x, y) -> bool:
+    import torch
+
+    return x.dtype == y.dtype and torch.equal(x, y)
+
+
+def test_training_resumed_from_a_checkpoint_ends_bit_identical(tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    from train.ppo import PPOConfig, load_checkpoint, train
+
+    full = train(PPOConfig(**RESUME_CFG, run_dir=str(tmp_path / "full")))
+
+    # The same run, stopped just after its first checkpoint (48 timesteps, mid-episode).
+    stopped = tmp_path / "stopped"
+    with monkeypatch.context() as m:
+        crash_after_first_checkpoint(m)
+        with pytest.raises(Crash):
+            train(PPOConfig(**RESUME_CFG, run_dir=str(stopped)))
+    ckpt = stopped / "checkpoints"
+    assert sorted(p.name for p in ckpt.iterdir()) == [
+        "model_48_steps.zip", "resume_48_steps.pkl", "vecnormalize_48_steps.pkl"]  # fmt: skip
+    assert not (stopped / "model.zip").exists()
+    state = load_checkpoint(ckpt / "resume_48_steps.pkl")
+    assert state["num_timesteps"] == 48 and state["algo"]["_n_updates"] == RESUME_CFG["n_epochs"]
+    assert [e["timesteps"] for e in state["callbacks"]["eval_history"]] == [0, 48]
+
+    # Resumed in place, by a new PPO built from nothing but that file.
+    resumed = train(PPOConfig(**RESUME_CFG, run_dir=str(stopped),
+                              resume_from=str(ckpt / "resume_48_steps.pkl")))  # fmt: skip
+    assert resumed == stopped
+    assert_same_training(full, stopped)
+    assert sorted(p.name for p in ckpt.iterdir()) == sorted(
+        p.name for p in (full / "checkpoints").iterdir())  # fmt: skip
+    evals = json.loads((stopped / "evaluations.json").read_text())
+    assert [e["timesteps"] for e in evals] == [0, 48, 96, 144]
+    # The checkpoint the resumed run took (96) holds the same state as the uninterrupted one's.
+    sa, sb = (load_checkpoint(d / "checkpoints" / "resume_96_steps.pkl") for d in (full, stopped))
+    assert_tree_equal(sa["rng"], sb["rng"], "rng")
+    for k in ("_last_obs", "_last_episode_starts", "_n_updates", "num_timesteps",
+              "_current_progress_remaining"):  # fmt: skip
+        assert_tree_equal(sa["algo"][k], sb["algo"][k], k)
+    ea, eb = dict(sa["env"]), dict(sb["env"])
+    assert_tree_equal(core_snapshot(ea["NCSVecEnv"]["core"]),
+                      core_snapshot(eb["NCSVecEnv"]["core"]), "core")  # fmt: skip
+    for k in ("episode_returns", "episode_lengths", "episode_count"):
+        assert_tree_equal(ea["VecMonitor"][k], eb["VecMonitor"][k], k)
+    for k in ("returns", "old_obs", "old_reward"):
+        assert_tree_equal(ea["VecNormalize"][k], eb["VecNormalize"][k], k)
+    assert_tree_equal(sa["callbacks"], sb["callbacks"], "callbacks")  # NaN == NaN here
+    run = json.loads((stopped / "run.json").read_text())
+    assert [r["timesteps"] for r in run["resumes"]] == [48]

@@ -29,7 +29,7 @@ BOGUS = "bogus_kwarg"
 
 MODULES = (
     "navenv", "navenv.graph", "navenv.model", "navenv.algorithms", "navenv.uncertainty",
-    "navenv.triggers", "navenv.network", "navenv.simulator", "navenv.analysis",
+    "navenv.triggers", "navenv.network", "navenv.simulator", "navenv.analysis", "navenv.channels",
     "navenv.scenarios", "navenv.ncs_v0", "navenv.env_core", "navenv.errors", "agents",
     "agents.base", "agents.baselines", "agents.sb3", "agents.spec", "train.evaluate",
     "train.ppo", "train.vecenv",
@@ -238,6 +238,35 @@ def _cases() -> dict:
         "navenv.triggers.StateEvent": lambda: _call(T.StateEvent, 0.1, 0.2),
         "navenv.triggers.Trigger": lambda: _call(T.Trigger),
         "navenv.triggers.sampled": lambda: _call(T.sampled, T.Event(0.4), 0.01),
+        # navenv.channels
+        "navenv.channels.BernoulliLoss": lambda: _call(_obj("navenv.channels.BernoulliLoss"), 0.1),
+        "navenv.channels.Channel": lambda: _call(_obj("navenv.channels.Channel")),
+        "navenv.channels.Delay": lambda: _call(_obj("navenv.channels.Delay"), 0.1),
+        "navenv.channels.DelayToleranceWarning": lambda: _call(
+            _obj("navenv.channels.DelayToleranceWarning"), "msg"
+        ),
+        "navenv.channels.ExponentialDelay": lambda: _call(
+            _obj("navenv.channels.ExponentialDelay"), 0.05, 0.2
+        ),
+        "navenv.channels.GilbertElliott": lambda: _call(_obj("navenv.channels.GilbertElliott"),
+                                                        0.1, 0.3),
+        "navenv.channels.Ideal": lambda: _call(_obj("navenv.channels.Ideal")),
+        "navenv.channels.UniformDelay": lambda: _call(_obj("navenv.channels.UniformDelay"), 0, 1),
+        "navenv.channels.channel_names": lambda: _call(_obj("navenv.channels.channel_names")),
+        "navenv.channels.check_delay_tolerance": lambda: _call(
+            _obj("navenv.channels.check_delay_tolerance"), None, T.Event(0.4, eps_low=0.2), 1.0
+        ),
+        "navenv.channels.delay_tolerance": lambda: _call(
+            _obj("navenv.channels.delay_tolerance"), 0.4, 0.2, 1.0
+        ),
+        "navenv.channels.links": lambda: _call(_obj("navenv.channels.links"), _net()),
+        "navenv.channels.make_channel": lambda: _call(_obj("navenv.channels.make_channel"),
+                                                      "delay:0.1"),
+        "navenv.channels.navigator_rate": lambda: _call(_obj("navenv.channels.navigator_rate"),
+                                                        np.zeros((2, 4, 1)), 1e-3),
+        "navenv.channels.register_channel": lambda: _call(
+            _obj("navenv.channels.register_channel"), "x", _obj("navenv.channels.Delay"), (1, 1)
+        ),
         # navenv.network
         "navenv.network.Network": lambda: _call(network.Network, _model(), graph.line(4)),
         "navenv.network.Network.replace": lambda: _call(_net().replace, omega=10.0),
@@ -343,6 +372,12 @@ def _cases() -> dict:
                                                    "never-written.json"),
         # train.ppo (binding fails first: nothing is trained or written)
         "train.ppo.PPOConfig": lambda: _call(_obj("train.ppo.PPOConfig")),
+        "train.ppo.CheckpointError": lambda: _call(_obj("train.ppo.CheckpointError"), "msg"),
+        "train.ppo.CheckpointNotFoundError": lambda: _call(
+            _obj("train.ppo.CheckpointNotFoundError"), "msg"
+        ),
+        "train.ppo.load_checkpoint": lambda: _call(_obj("train.ppo.load_checkpoint"), "none"),
+        "train.ppo.resume": lambda: _call(_obj("train.ppo.resume"), "none"),
         "train.ppo.analytic_baselines": lambda: _call(_obj("train.ppo.analytic_baselines"),
                                                       _obj("train.ppo.PPOConfig")()),
         "train.ppo.build_parser": lambda: _call(_obj("train.ppo.build_parser")),
@@ -359,6 +394,9 @@ def _cases() -> dict:
         "train.ppo.parse_config": lambda: _call(_obj("train.ppo.parse_config"), []),
         "train.ppo.train": lambda: _call(_obj("train.ppo.train"), _obj("train.ppo.PPOConfig")()),
         # train.vecenv
+        "train.vecenv.vec_env_state": lambda: _call(_obj("train.vecenv.vec_env_state"), None),
+        "train.vecenv.set_vec_env_state": lambda: _call(_obj("train.vecenv.set_vec_env_state"),
+                                                        None, []),
         "train.vecenv.NCSVecEnv": lambda: _call(_obj("train.vecenv.NCSVecEnv"), 1, max_cycles=2),
         "train.vecenv.NCSVecEnv.env_method": lambda: _call(
             _obj("train.vecenv.NCSVecEnv")(1, max_cycles=2).env_method, "seed", 0

@@ -59,7 +59,7 @@ BAD_TRIGGERS = [
     (lambda: T.Event([0.1, math.nan]), InvalidArgumentError, r"eps\[1\]: .*finite"),
     (lambda: T.Event([0.1, 0.0]), InvalidArgumentError, r"eps\[1\]: must be positive"),
     (lambda: T.Event([[0.1, 0.2]]), ShapeError, r"eps: expected a number or one value per agent"),
-    (lambda: T.Event(0.4, eps_low=0.2), InvalidArgumentError, r"eps_low"),
+    (lambda: T.Event(0.4, eps_low=0.5), InvalidArgumentError, r"eps_low"),
     (lambda: T.DecayingEvent(0.0, 0.5, 1.0), InvalidArgumentError, r"c0: must be positive"),
     (lambda: T.DecayingEvent(0.1, -0.5, 1.0), InvalidArgumentError, r"c1: must be non-negative"),
     (lambda: T.DecayingEvent(0.1, 0.5, math.nan), InvalidArgumentError, r"alpha: .*finite"),
@@ -296,7 +296,7 @@ def test_t_final_must_be_a_multiple_of_dt():
     ({"dt": "1e-3"}, ArgumentTypeError, "dt: expected a number"),
     ({"t_final": -1.0}, InvalidArgumentError, "t_final: must be positive"),
     ({"t_final": 0.0}, InvalidArgumentError, "t_final"),
-    ({"channel": "lossy"}, InvalidArgumentError, r"channel: only the ideal channel \(None\)"),
+    ({"channel": "lossy"}, InvalidArgumentError, r"channel: unknown name 'lossy'"),
     ({"xmax": 0.0}, InvalidArgumentError, "xmax"),
 ], ids=["dt0", "dtneg", "dtnan", "dtstr", "tneg", "t0", "channel", "xmax"])  # fmt: skip
 def test_simulate_argument_validation(kw, error, match):

@@ -19,12 +19,28 @@ copies, each agent of each copy an SB3 sub-env, wrapped in ``VecMonitor`` and, w
 ``vecnormalize.pkl``   the final normalisation statistics (with ``normalize``)
 ``evaluations.json``   every periodic evaluation (held-out seeds, deterministic policy)
 ``baselines.json``     analytic baselines on the same episodes and reward weights
-``checkpoints/``       ``model_<steps>_steps.zip`` (+ ``vecnormalize_<steps>_steps.pkl``)
+``checkpoints/``       ``model_<steps>_steps.zip`` (+ ``vecnormalize_<steps>_steps.pkl``): the
+                       weights; ``resume_<steps>_steps.pkl``: everything to resume from
 ``tb/``                TensorBoard logs (``eval/*`` holds the periodic evaluations)
 =====================  ===========================================================
 
 Files are written atomically (a temporary file, then ``os.replace``). Two runs with the same
 configuration on the same machine give bit-identical parameters.
+
+**Checkpoints and resuming.** Every ``checkpoint_every`` timesteps, at the first rollout
+boundary after that many (after PPO's update, before the next rollout is collected, where
+nothing is in flight), the run writes the model (and VecNormalize) for users who want the
+weights, then ``resume_<steps>_steps.pkl``: one self-contained file (a header with a SHA-256
+digest, then a pickle) that holds the model and optimizer, PPO's counters, last observation and
+episode buffers, the whole VecEnv stack (the core's copies, random generators and counters,
+VecMonitor's accumulators, VecNormalize's statistics and running returns), the Python, NumPy
+and torch random states, the evaluation history and SB3's pending log values. ``--resume-from
+CHECKPOINT`` (that file, its ``model_<steps>_steps.zip``, or a run folder for its newest
+checkpoint) continues the run to ``total_timesteps``, by default in the checkpoint's run folder;
+it ends with parameters, optimizer state, evaluations and checkpoints bit-identical to the run
+that was never stopped. On the command line the other fields default to the checkpoint's
+configuration; the fields that shape training must equal it (``CheckpointError`` names the
+ones that differ). A checkpoint is a pickle: resume only from files you trust.
 """
 
 from __future__ import annotations
@@ -33,13 +49,17 @@ import argparse
 import ast
 import dataclasses
 import datetime as _dt
+import hashlib
 import importlib.util
+import io
 import inspect
 import itertools
 import json
 import math
+import os
 import pickle
 import random
+import re
 import shutil
 import sys
 import types
@@ -52,6 +72,7 @@ from typing import Any
 
 import numpy as np
 
+from navenv.errors import InvalidArgumentError
 from train.files import atomic_write
 
 try:
@@ -60,15 +81,19 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "CheckpointError",
+    "CheckpointNotFoundError",
     "PPOConfig",
     "analytic_baselines",
     "build_parser",
     "constant_eps_baselines",
     "env_kwargs",
     "evaluate_core",
+    "load_checkpoint",
     "load_config_file",
     "main",
     "parse_config",
+    "resume",
     "train",
 ]
 
@@ -82,6 +107,15 @@ EVAL_SEED = 1_000_000
 DEFAULT_SWEEPS = ("event:0.01..2:12", "decaying:0.02..0.5:6,1,0.5", "state:0.02..0.5:6,0.2")
 
 
+class CheckpointError(InvalidArgumentError):
+    """A checkpoint cannot be resumed from: not a train.ppo checkpoint, damaged, or of a
+    different configuration. The message names the file."""
+
+
+class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
+    """The checkpoint to resume from does not exist (or a folder holds none)."""
+
+
 @dataclass
 class PPOConfig:
     """Configuration of a PPO run (every field is a command-line flag and a TOML key)."""
@@ -93,7 +127,13 @@ class PPOConfig:
     seed: int = 0
     """Seed of everything: Python, NumPy, torch, SB3 and the training environment."""
     run_dir: str | None = None
-    """Run folder; default ``runs/<scenario>-<action_mode>-s<seed>-<date-time>``."""
+    """Run folder; default ``runs/<scenario>-<action_mode>-s<seed>-<date-time>`` (when resuming:
+    the checkpoint's run folder)."""
+    resume_from: str | None = None
+    """Resume from this checkpoint (``RUN/checkpoints/resume_<steps>_steps.pkl``, its
+    ``model_<steps>_steps.zip``, or a run folder for its newest): the run continues to
+    total_timesteps and ends bit-identical to one that was never stopped. The fields that shape
+    training must equal the checkpoint's (on the command line they default to them)."""
     overwrite: bool = False
     """Allow a non-empty run folder: the files of an earlier run are removed first."""
     progress_bar: bool = True
@@ -216,6 +256,10 @@ class PPOConfig:
             )
         if self.baseline_sweeps == ["none"]:
             self.baseline_sweeps = []
+        if isinstance(self.resume_from, os.PathLike):
+            self.resume_from = os.fspath(self.resume_from)
+        if self.resume_from is not None and not isinstance(self.resume_from, str):
+            raise ValueError(f"resume_from: expected a path, got {self.resume_from!r}")
         clash = sorted(set(self.env_kwargs) & set(_ENV_FIELDS))
         if clash:
             raise ValueError(f"env_kwargs: set {clash} with their own options, not in env_kwargs")
@@ -372,7 +416,7 @@ def parse_config(argv: list[str] | None = None) -> PPOConfig:
     """A :class:`PPOConfig` from the command line (defaults < ``--config`` TOML < flags)."""
     ap = build_parser()
     ns = vars(ap.parse_args(argv))
-    values = {}
+    values: dict[str, Any] = {}
     cfg_file = ns.pop("config", None)
     if cfg_file is not None:
         try:
@@ -380,6 +424,14 @@ def parse_config(argv: list[str] | None = None) -> PPOConfig:
         except (ValueError, FileNotFoundError) as exc:
             ap.error(str(exc))
     values.update(ns)
+    resume_from = values.get("resume_from")
+    if resume_from is not None:
+        # Resuming: the checkpoint's configuration is the default of every field.
+        try:
+            saved = load_checkpoint(resume_from)["config"]
+        except CheckpointError as exc:
+            ap.error(str(exc))
+        values = {**_checkpoint_defaults(saved), **values}
     try:
         return PPOConfig(**values).validate()
     except ValueError as exc:
@@ -628,9 +680,158 @@ def _versions() -> dict:
             "navenv": getattr(navenv, "__version__", "unknown")}  # fmt: skip
 
 
+# -- checkpoints --------------------------------------------------------------------------------
+#: First line of a resumable checkpoint; the second is the SHA-256 (hex) of the pickle after it.
+_CHECKPOINT_MAGIC = b"train.ppo resumable checkpoint v1\n"
+#: What a resumable checkpoint holds (a dict pickled after the header).
+_CHECKPOINT_KEYS = ("num_timesteps", "config", "run_info", "baselines", "model_zip", "algo",
+                    "env", "rng", "callbacks", "logger")  # fmt: skip
+#: PPO's attributes that, besides the parameters and the optimizer, determine the rest of a
+#: run. ``model.save`` stores most of them too, but ``PPO.load`` drops ``_last_obs`` (so
+#: ``learn`` would reset the env) and reseeds every generator.
+_ALGO_STATE = ("num_timesteps", "_n_updates", "_current_progress_remaining", "_episode_num",
+               "_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
+               "ep_success_buffer", "observation_space", "action_space")  # fmt: skip
+#: Fields a resumed run may change: where it writes, what it shows, and the core's integrator
+#: threads (results do not depend on them). Every other field must equal the checkpoint's.
+_RESUME_FREE = ("run_dir", "overwrite", "resume_from", "progress_bar", "verbose", "threads")
+_RESUME_FILE = re.compile(r"resume_(\d+)_steps\.pkl")
+_MODEL_FILE = re.compile(r"model_(\d+)_steps\.zip")
+
+
+def _checkpoint_run_dir(path: Path) -> Path:
+    """The run folder a checkpoint file belongs to."""
+    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
+
+
+def _resolve_checkpoint(path) -> Path:
+    """The resumable checkpoint file meant by ``path`` (see ``PPOConfig.resume_from``)."""
+    p = Path(path)
+    if p.is_dir():
+        folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+        found = sorted((int(m.group(1)), q) for q in folder.iterdir()
+                       if (m := _RESUME_FILE.fullmatch(q.name)) and q.is_file())  # fmt: skip
+        if not found:
+            raise CheckpointNotFoundError(
+                f"resume_from {str(p)!r}: no resumable checkpoint (resume_<steps>_steps.pkl) in "
+                f"{str(folder)!r}"
+            )
+        return found[-1][1]
+    m = _MODEL_FILE.fullmatch(p.name)
+    if m:
+        q = p.with_name(f"resume_{m.group(1)}_steps.pkl")
+        if not q.is_file():
+            raise CheckpointNotFoundError(
+                f"resume_from {str(p)!r}: a model zip holds only the weights, and the resumable "
+                f"checkpoint next to it, {str(q)!r}, does not exist"
+            )
+        return q
+    if not p.exists():
+        raise CheckpointNotFoundError(f"resume_from {str(p)!r}: no such checkpoint")
+    return p
+
+
+def load_checkpoint(path) -> dict:
+    """Read a resumable checkpoint (``resume_<steps>_steps.pkl``, its ``model_<steps>_steps.zip``
+    or a run folder for the newest) into a dict: ``num_timesteps``, ``config`` (the run's
+    :class:`PPOConfig` as a dict), ``model_zip`` (bytes for ``PPO.load``), the algorithm, env,
+    RNG, callback and logger states, and ``path`` (the file read).
+
+    Raises :class:`CheckpointNotFoundError` when there is no such file, and
+    :class:`CheckpointError` when it is not a checkpoint or is damaged; both name the path.
+    Unpickles the file: load only checkpoints you trust.
+    """
+    p = _resolve_checkpoint(path)
+    where = f"checkpoint {str(p)!r}"
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise CheckpointNotFoundError(f"{where}: no such file") from None
+    except OSError as exc:
+        raise CheckpointError(f"{where}: cannot be read ({exc})") from None
+    if not raw.startswith(_CHECKPOINT_MAGIC):
+        hint = (" (a model zip holds only the weights: resume from resume_<steps>_steps.pkl)"
+                if raw[:2] == b"PK" else "")  # fmt: skip
+        raise CheckpointError(f"{where}: not a resumable train.ppo checkpoint{hint}")
+    digest, sep, payload = raw[len(_CHECKPOINT_MAGIC):].partition(b"\n")
+    if not sep or hashlib.sha256(payload).hexdigest().encode() != digest:
+        raise CheckpointError(f"{where}: damaged (truncated or altered: the SHA-256 digest in its "
+                              "header does not match its contents)")  # fmt: skip
+    try:
+        state = pickle.loads(payload)
+    except Exception as exc:  # any unpickling failure is a checkpoint that cannot be used
+        raise CheckpointError(
+            f"{where}: cannot be unpickled ({exc!r}); was it written by other versions of "
+            "navenv, stable-baselines3 or torch?"
+        ) from None
+    missing = [k for k in _CHECKPOINT_KEYS if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise CheckpointError(f"{where}: incomplete, lacks {missing}")
+    state["path"] = str(p)
+    return state
+
+
+def _write_checkpoint(path: Path, state: dict) -> None:
+    """Header, digest and pickle of ``state``, written atomically."""
+    payload = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+    digest = hashlib.sha256(payload).hexdigest().encode()
+
+    def write(fh) -> None:
+        fh.write(_CHECKPOINT_MAGIC + digest + b"\n")
+        fh.write(payload)
+
+    _atomic_write(path, write)
+
+
+def _checkpoint_defaults(saved: dict) -> dict:
+    """A checkpoint's configuration as the defaults of a resumed run (its own run folder and
+    ``overwrite`` excepted)."""
+    names = {f.name for f in dataclasses.fields(PPOConfig)}
+    return {k: v for k, v in saved.items()
+            if k in names and k not in ("run_dir", "overwrite", "resume_from")}  # fmt: skip
+
+
+def _check_resumable(cfg: PPOConfig, state: dict) -> None:
+    """CheckpointError unless ``cfg`` (resolved) trains exactly as the checkpoint's run."""
+    saved, now = state["config"], cfg.to_dict()
+    absent = "<absent>"
+    differ = [k for k in sorted(set(saved) | set(now))
+              if k not in _RESUME_FREE and saved.get(k, absent) != now.get(k, absent)]  # fmt: skip
+    if differ:
+        pairs = ", ".join(f"{k}: {saved.get(k, absent)!r} (checkpoint) vs {now.get(k, absent)!r}"
+                          for k in differ)  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {state['path']!r}: a resumed run must train with the checkpoint's "
+            f"configuration (only {list(_RESUME_FREE)} may change), but {pairs}"
+        )
+
+
+def _rng_state() -> dict:
+    import torch
+
+    out = {"python": random.getstate(), "numpy": np.random.get_state(),
+           "torch": torch.get_rng_state()}  # fmt: skip
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        out["torch_cuda"] = torch.cuda.get_rng_state_all()
+    return out
+
+
+def _set_rng_state(state: dict) -> None:
+    import torch
+
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if "torch_cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["torch_cuda"])
+
+
 # -- callbacks ----------------------------------------------------------------------------------
-def _callbacks(cfg: PPOConfig, run_dir: Path, eval_core, vecnorm_getter, baselines: dict):
+def _callbacks(cfg: PPOConfig, run_dir: Path, eval_core, vecnorm_getter, baselines: dict,
+               run_info: dict):  # fmt: skip
     from stable_baselines3.common.callbacks import BaseCallback
+
+    from train.vecenv import vec_env_state
 
     class PeriodicEval(BaseCallback):
         """Deterministic evaluation on held-out seeds every ``eval_every`` timesteps."""
@@ -639,9 +840,11 @@ def _callbacks(cfg: PPOConfig, run_dir: Path, eval_core, vecnorm_getter, baselin
             super().__init__()
             self.history: list[dict] = []
             self._last = 0
+            self.resumed = False  # a resumed run evaluated its start before the checkpoint
 
         def _on_training_start(self) -> None:
-            self.evaluate()
+            if not self.resumed:
+                self.evaluate()
 
         def _on_step(self) -> bool:
             if cfg.eval_every and self.num_timesteps - self._last >= cfg.eval_every:
@@ -672,25 +875,58 @@ def _callbacks(cfg: PPOConfig, run_dir: Path, eval_core, vecnorm_getter, baselin
             return res
 
     class AtomicCheckpoint(BaseCallback):
-        """Model (and VecNormalize) every ``checkpoint_every`` timesteps, written atomically."""
+        """Every ``checkpoint_every`` timesteps, at the next rollout boundary (after the update,
+        before the next rollout): the model (and VecNormalize) for their weights, then the
+        resumable checkpoint; each file written atomically, the resumable one last."""
 
         def __init__(self):
             super().__init__()
             self._last = 0
+            self.pending_log: dict | None = None  # a resumed run's log values not yet dumped
+
+        def _on_training_start(self) -> None:
+            if self.pending_log is not None:
+                lg = self.logger
+                lg.name_to_value.update(self.pending_log["name_to_value"])
+                lg.name_to_count.update(self.pending_log["name_to_count"])
+                lg.name_to_excluded.update(self.pending_log["name_to_excluded"])
+                self.pending_log = None
 
         def _on_step(self) -> bool:
-            if cfg.checkpoint_every and self.num_timesteps - self._last >= cfg.checkpoint_every:
-                self._last = self.num_timesteps
-                folder = run_dir / "checkpoints"
-                folder.mkdir(exist_ok=True)
-                n = self.num_timesteps
-                _save_model(self.model, folder / f"model_{n}_steps.zip")
-                vn = vecnorm_getter()
-                if vn is not None:
-                    _save_vecnormalize(vn, folder / f"vecnormalize_{n}_steps.pkl")
             return True
 
-    return PeriodicEval(), AtomicCheckpoint()
+        def _on_rollout_start(self) -> None:
+            if cfg.checkpoint_every and self.num_timesteps - self._last >= cfg.checkpoint_every:
+                self._last = self.num_timesteps
+                self.save()
+
+        def save(self) -> None:
+            folder = run_dir / "checkpoints"
+            folder.mkdir(exist_ok=True)
+            n = self.num_timesteps
+            buf = io.BytesIO()
+            self.model.save(buf)
+            model_zip = buf.getvalue()
+            _atomic_write(folder / f"model_{n}_steps.zip", lambda fh: fh.write(model_zip))
+            vn = vecnorm_getter()
+            if vn is not None:
+                _save_vecnormalize(vn, folder / f"vecnormalize_{n}_steps.pkl")
+            lg = self.logger
+            state = {
+                "num_timesteps": n, "config": cfg.to_dict(), "run_info": run_info,
+                "baselines": baselines, "model_zip": model_zip,
+                "algo": {k: getattr(self.model, k) for k in _ALGO_STATE},
+                "env": vec_env_state(self.model.get_env()), "rng": _rng_state(),
+                "callbacks": {"eval_history": evaluator.history, "eval_last": evaluator._last,
+                              "checkpoint_last": self._last},
+                "logger": {"name_to_value": dict(lg.name_to_value),
+                           "name_to_count": dict(lg.name_to_count),
+                           "name_to_excluded": dict(lg.name_to_excluded)},
+            }  # fmt: skip
+            _write_checkpoint(folder / f"resume_{n}_steps.pkl", state)
+
+    evaluator, checkpointer = PeriodicEval(), AtomicCheckpoint()
+    return evaluator, checkpointer
 
 
 # -- training -----------------------------------------------------------------------------------
@@ -706,44 +942,26 @@ def seed_everything(seed: int, torch_threads: int) -> None:
     set_random_seed(seed)
 
 
-def train(cfg: PPOConfig) -> Path:
-    """Train PPO for ``cfg``; returns the run folder (see the module docstring)."""
-    cfg = dataclasses.replace(cfg).validate()
-    from stable_baselines3 import PPO
+def _make_venv(cfg: PPOConfig, core):
+    """``(VecMonitor(NCSVecEnv(core)) [in VecNormalize], the VecNormalize or None)``."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from train.vecenv import NCSVecEnv
 
-    # Build (and so validate) the environments before touching the run folder.
-    core = _make_core(cfg, cfg.num_envs, autoreset=True)
-    eval_core = _make_core(cfg, cfg.eval_episodes, autoreset=False)
-    run_dir = Path(cfg.run_dir) if cfg.run_dir is not None else _default_run_dir(cfg)
-    cfg = _resolved(cfg, core, run_dir)
-    _prepare_run_dir(run_dir, cfg.overwrite)
-    _write_json(run_dir / "config.json", cfg.to_dict())
-    _atomic_write(run_dir / "seed.txt", lambda fh: fh.write(f"{cfg.seed}\n".encode()))
-    _write_json(run_dir / "run.json", {
-        "env_kwargs": env_kwargs(cfg), "num_agents": core.N, "copies": core.B,
-        "sub_envs": core.B * core.N, "observation_fields": core.layout.names,
-        "observation_size": core.obs_dim, "horizon": core.cfg.horizon,
-        "started": _dt.datetime.now().isoformat(timespec="seconds"), "versions": _versions(),
-    })  # fmt: skip
-
-    # Baselines first: whatever generators they touch are seeded again below.
-    baselines = _baselines(cfg, eval_core)
-    if baselines:
-        _write_json(run_dir / "baselines.json", baselines)
-
-    # One block seeds everything (PPO(seed=...) seeds SB3, the action space and the env again).
-    seed_everything(cfg.seed, cfg.torch_threads)
     venv = VecMonitor(NCSVecEnv(core=core))
     vecnorm = None
     if cfg.normalize:
         vecnorm = venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=cfg.gamma)
+    return venv, vecnorm
+
+
+def _make_model(cfg: PPOConfig, venv, run_dir: Path):
+    from stable_baselines3 import PPO
+
     policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
     if cfg.action_mode == "threshold":
         policy_kwargs["log_std_init"] = cfg.log_std_init
-    model = PPO(
+    return PPO(
         "MlpPolicy", venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
         batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma,
         gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
@@ -751,11 +969,107 @@ def train(cfg: PPOConfig) -> Path:
         tensorboard_log=str(run_dir / "tb"), seed=cfg.seed, device=cfg.device,
         verbose=cfg.verbose,
     )  # fmt: skip
-    evaluator, checkpoint = _callbacks(cfg, run_dir, eval_core, lambda: vecnorm, baselines)
+
+
+def _restore(model, state: dict, cfg: PPOConfig) -> None:
+    """Put a checkpoint's state into a freshly built model and env stack (RNGs last)."""
+    from train.vecenv import NCSVecEnv, set_vec_env_state
+
+    where = f"checkpoint {state['path']!r}"
+    try:
+        model.set_parameters(io.BytesIO(state["model_zip"]), exact_match=True, device=cfg.device)
+    except Exception as exc:  # a damaged or foreign model inside a valid file
+        raise CheckpointError(f"{where}: its model does not load ({exc!r})") from None
+    venv = model.get_env()
+    try:
+        set_vec_env_state(venv, state["env"])
+    except ValueError as exc:
+        raise CheckpointError(f"{where}: {exc}") from None
+    base = venv
+    while not isinstance(base, NCSVecEnv):
+        base = base.venv
+    base.core.threads = cfg.threads  # the one free field that lives in the env state
+    for k, v in state["algo"].items():
+        setattr(model, k, v)
+    _set_rng_state(state["rng"])
+
+
+def train(cfg: PPOConfig) -> Path:
+    """Train PPO for ``cfg`` (or resume ``cfg.resume_from``); returns the run folder (see the
+    module docstring)."""
+    cfg = dataclasses.replace(cfg).validate()
+    # A checkpoint to resume from is read (and so checked) before anything else.
+    state = load_checkpoint(cfg.resume_from) if cfg.resume_from is not None else None
+
+    # Build (and so validate) the environments before touching the run folder.
+    core = _make_core(cfg, cfg.num_envs, autoreset=True)
+    eval_core = _make_core(cfg, cfg.eval_episodes, autoreset=False)
+    if cfg.run_dir is not None:
+        run_dir = Path(cfg.run_dir)
+    elif state is not None:
+        run_dir = _checkpoint_run_dir(Path(state["path"]))
+    else:
+        run_dir = _default_run_dir(cfg)
+    cfg = _resolved(cfg, core, run_dir)
+    if state is None:
+        _prepare_run_dir(run_dir, cfg.overwrite)
+    else:
+        _check_resumable(cfg, state)
+        if run_dir.resolve() == _checkpoint_run_dir(Path(state["path"])).resolve():
+            run_dir.mkdir(parents=True, exist_ok=True)  # in place: keep the run's files
+        else:
+            _prepare_run_dir(run_dir, cfg.overwrite)
+    run_cfg = dataclasses.replace(cfg, resume_from=None)  # the run's configuration
+    _write_json(run_dir / "config.json", run_cfg.to_dict())
+    _atomic_write(run_dir / "seed.txt", lambda fh: fh.write(f"{cfg.seed}\n".encode()))
+    if state is None:
+        run_info = {
+            "env_kwargs": env_kwargs(cfg), "num_agents": core.N, "copies": core.B,
+            "sub_envs": core.B * core.N, "observation_fields": core.layout.names,
+            "observation_size": core.obs_dim, "horizon": core.cfg.horizon,
+            "started": _dt.datetime.now().isoformat(timespec="seconds"), "versions": _versions(),
+        }  # fmt: skip
+    else:
+        resumes = [*state["run_info"].get("resumes", []),
+                   {"checkpoint": state["path"], "timesteps": state["num_timesteps"],
+                    "at": _dt.datetime.now().isoformat(timespec="seconds"),
+                    "versions": _versions()}]  # fmt: skip
+        run_info = {**state["run_info"], "resumes": resumes}
+    _write_json(run_dir / "run.json", run_info)
+
+    # Baselines first: whatever generators they touch are seeded again below (a resumed run
+    # has them in its checkpoint).
+    baselines = _baselines(cfg, eval_core) if state is None else state["baselines"]
+    if baselines:
+        _write_json(run_dir / "baselines.json", baselines)
+
+    # One block seeds everything (PPO(seed=...) seeds SB3, the action space and the env again);
+    # a resumed run builds the same objects, then restores the checkpoint into them.
+    seed_everything(cfg.seed, cfg.torch_threads)
+    venv, vecnorm = _make_venv(cfg, core)
+    model = _make_model(cfg, venv, run_dir)
+    evaluator, checkpoint = _callbacks(run_cfg, run_dir, eval_core, lambda: vecnorm, baselines,
+                                       run_info)  # fmt: skip
+    if state is not None:
+        cb = state["callbacks"]
+        evaluator.history = list(cb["eval_history"])
+        evaluator._last = cb["eval_last"]
+        evaluator.resumed = True
+        checkpoint._last = cb["checkpoint_last"]
+        checkpoint.pending_log = state["logger"]
+        if evaluator.history:
+            _write_json(run_dir / "evaluations.json", evaluator.history)
+        tb = run_dir / "tb"
+        if not any(tb.glob("ppo_[0-9]*")):
+            (tb / "ppo_1").mkdir(parents=True)  # SB3 continues the newest log folder
+        _restore(model, state, cfg)  # the random generators last
     progress = bool(cfg.progress_bar and importlib.util.find_spec("tqdm")
                     and importlib.util.find_spec("rich"))  # fmt: skip
-    model.learn(total_timesteps=cfg.total_timesteps, callback=[evaluator, checkpoint],
-                progress_bar=progress, tb_log_name="ppo")  # fmt: skip
+    # Resumed: learn() adds num_timesteps to the steps asked for, so the schedules see the same
+    # total (progress remaining = 1 - num_timesteps / total_timesteps) as without a stop.
+    model.learn(total_timesteps=cfg.total_timesteps - model.num_timesteps,
+                callback=[evaluator, checkpoint], progress_bar=progress, tb_log_name="ppo",
+                reset_num_timesteps=state is None)  # fmt: skip
     if not evaluator.history or evaluator.history[-1]["timesteps"] != model.num_timesteps:
         evaluator.num_timesteps = model.num_timesteps
         evaluator.evaluate()
@@ -764,6 +1078,18 @@ def train(cfg: PPOConfig) -> Path:
         _save_vecnormalize(vecnorm, run_dir / "vecnormalize.pkl")
     venv.close()
     return run_dir
+
+
+def resume(checkpoint, **overrides) -> Path:
+    """Resume the run of ``checkpoint`` (a path as for ``PPOConfig.resume_from``) with the
+    checkpoint's configuration, ``overrides`` (field values, e.g. ``run_dir``) on top; returns
+    the run folder."""
+    unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(PPOConfig)})
+    if unknown:
+        raise TypeError(f"resume: unknown keyword(s) {unknown}; valid ones are PPOConfig fields")
+    state = load_checkpoint(checkpoint)
+    values = {**_checkpoint_defaults(state["config"]), "resume_from": state["path"], **overrides}
+    return train(PPOConfig(**values))
 
 
 def main(argv: list[str] | None = None) -> Path:

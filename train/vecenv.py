@@ -22,6 +22,11 @@ SB3 conventions it follows:
 * The copies share one core, so ``set_attr`` and ``env_method`` act on the core (``set_attr``
   only for every sub-env at once) and ``get_attr`` reads the same value for every index;
   ``env_is_wrapped`` is False (there are no Gymnasium wrappers inside).
+
+:func:`vec_env_state` and :func:`set_vec_env_state` snapshot and restore a whole VecEnv stack
+(this env with its core, and the SB3 wrappers around it such as ``VecMonitor`` and
+``VecNormalize``, including the running discounted returns that pickling a ``VecNormalize``
+leaves out), so that a training run can be resumed bit-identically from a checkpoint.
 """
 
 from __future__ import annotations
@@ -31,11 +36,11 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from navenv.env_core import NCSCore
 
-__all__ = ["NCSVecEnv"]
+__all__ = ["NCSVecEnv", "set_vec_env_state", "vec_env_state"]
 
 
 class NCSVecEnv(VecEnv):
@@ -216,3 +221,45 @@ def _same_options(a: dict, b: dict) -> bool:
         elif va != vb:
             return False
     return True
+
+
+#: Attributes of a layer that are structure, not state: the wrapped env, the class's members
+#: (recomputed by the wrapper) and a Monitor's open results file.
+_NOT_STATE = frozenset({"venv", "class_attributes", "results_writer"})
+
+
+def _layers(venv) -> list:
+    out = [venv]
+    while isinstance(out[-1], VecEnvWrapper):
+        out.append(out[-1].venv)
+    return out
+
+
+def vec_env_state(venv) -> list[tuple[str, dict[str, Any]]]:
+    """The state of every layer of a VecEnv stack, outermost first: ``(class name,
+    attributes)``, where the attributes are the layer's own (for :class:`NCSVecEnv` its core,
+    with the copies' state, random generators and counters; for ``VecMonitor`` the episode
+    accumulators; for ``VecNormalize`` the running statistics, the running discounted returns
+    and the last raw observation and reward).
+
+    The dictionaries share the live objects: pickle the result at once (as a checkpoint does)
+    or ``copy.deepcopy`` it to keep a snapshot.
+    """
+    return [(type(layer).__qualname__,
+             {k: v for k, v in vars(layer).items() if k not in _NOT_STATE})
+            for layer in _layers(venv)]  # fmt: skip
+
+
+def set_vec_env_state(venv, state: list[tuple[str, dict[str, Any]]]) -> None:
+    """Restore :func:`vec_env_state` into a stack of the same structure, layer by layer, in
+    place (the objects that hold the stack, such as an SB3 model, keep seeing it).
+
+    Raises ValueError when the stack's layers differ from the snapshot's.
+    """
+    layers = _layers(venv)
+    have = [type(layer).__qualname__ for layer in layers]
+    want = [name for name, _ in state]
+    if have != want:
+        raise ValueError(f"set_vec_env_state: the VecEnv stack is {have}, the state is of {want}")
+    for layer, (_, attrs) in zip(layers, state, strict=True):
+        vars(layer).update(attrs)
