@@ -4,7 +4,7 @@ The navigator architecture (ideal model, navigator, DOB control generator, uncer
 a batched simulator, with a PettingZoo environment in which agents learn when to broadcast.
 """
 
-from navenv import algorithms, analysis, errors, graph, scenarios, triggers, uncertainty
+from navenv import algorithms, analysis, channels, errors, graph, scenarios, triggers, uncertainty
 from navenv.model import AgentModel
 from navenv.network import Network
 from navenv.simulator import Trajectory, simulate
@@ -35,6 +35,7 @@ __all__ = [
     "Trajectory",
     "algorithms",
     "analysis",
+    "channels",
     "env",
     "errors",
     "graph",

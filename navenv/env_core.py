@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navenv import _env_kernel as EK
 from navenv import _kernel as K
 from navenv._checks import integer_ratio, number
 from navenv.analysis import dob_l1_norm
@@ -195,9 +196,21 @@ class NCSConfig:
 DEFAULT_COMM_COST = 0.5
 
 
-def _capped(e: np.ndarray) -> np.ndarray:
-    """``min(e, ERROR_CAP)``, with anything non-finite counted as ``ERROR_CAP``."""
-    return np.where(np.isfinite(e), np.minimum(e, ERROR_CAP), ERROR_CAP)
+#: Where each per-step info array lives in the output blocks of ``_env_kernel.finish_step``
+#: (block 0: float64, 1: int64, 2: bool; then the row), in the order of the ``infos`` keys.
+_INFO_ROWS = {
+    "broadcasts": (1, EK.IT_BROADCASTS),
+    "broadcasts_total": (1, EK.IT_TOTAL),
+    "nav_ideal_error": (0, EK.FL_NAV),
+    "real_nav_error": (0, EK.FL_REAL),
+    "nav_ideal_error_max": (0, EK.FL_NAV_MAX),
+    "real_nav_error_max": (0, EK.FL_REAL_MAX),
+    "nav_ideal_error_agent": (0, EK.FL_NAV_AGENT),
+    "diverged": (2, EK.FG_DIVERGED),
+    "time": (0, EK.FL_TIME),
+}
+#: The neighbourhood terms passed to ``finish_step`` under the team reward (unused there).
+_NO_HOOD = np.zeros((2, 0, 0))
 
 
 _PIECES = ("graph", "num_agents", "models", "algorithm", "uncertainty", "omega")
@@ -312,6 +325,41 @@ class NCSCore:
         # Observations are clipped to the declared bounds (as float64, so the float32 cast
         # stays inside them).
         self._obs_lo, self._obs_hi = lo.astype(np.float64), hi.astype(np.float64)
+        self._compiled_args()
+
+    def _compiled_args(self) -> None:
+        """The constant arguments of ``navenv._env_kernel``, built once (see its docstring)."""
+        cfg, lay, L, alg = self.cfg, self._lay, self.layout, self._alg
+        N, m = self.N, self.m
+        o_own, o_agg, o_tl, _, o_held = (int(v) for v in K.held_offsets(N, m, self._d))
+        ip = np.zeros(EK.I_SIZE, dtype=np.int64)
+        ip[[EK.I_n, EK.I_m, EK.I_p, EK.I_D]] = self.n, m, self.p, self._d
+        ip[[EK.I_XS, EK.I_ZS, EK.I_X]] = lay["x_s"].start, lay["z_s"].start, lay["x"].start
+        ip[[EK.I_OWN, EK.I_AGG, EK.I_TL, EK.I_HELD]] = o_own, o_agg, o_tl, o_held
+        ip[EK.I_SUBSTEPS_TOTAL] = cfg.max_cycles * cfg.substeps_per_decision
+        ip[EK.I_MAX_CYCLES] = cfg.max_cycles
+        ip[EK.I_BCAST_CAP] = BROADCAST_CAP_PER_SUBSTEP * cfg.substeps_per_decision
+        ip[EK.I_TEAM] = cfg.reward_scope == "team"
+        ip[EK.I_THRESHOLD] = cfg.action_mode == "threshold"
+        ip[EK.I_ST_DIVERGED], ip[EK.I_ST_FINISHED] = K.ST_DIVERGED, _ST_FINISHED
+        for k, name in enumerate(EK.LAY_NAMES):
+            ip[EK.I_LAY + k] = L[name].start if name in L.slices else -1
+        fp = np.zeros(EK.F_SIZE)
+        fp[EK.F_SUBSTEP], fp[EK.F_SPAN] = cfg.substep, cfg.decision_period
+        fp[EK.F_COMM_COST], fp[EK.F_ERROR_WEIGHT] = cfg.comm_cost, cfg.error_weight
+        fp[EK.F_ERROR_CAP] = ERROR_CAP
+        fp[EK.F_PENALTY] = cfg.max_cycles * self.worst_step_cost
+        mats = {EK.K_C: self._C, EK.K_HY: alg.Hy, EK.K_HO: alg.Ho, EK.K_HN: alg.Hn,
+                EK.K_HZ: alg.Hz, EK.K_H0: alg.h0[:, :, None]}  # fmt: skip
+        coef = np.zeros((len(mats), N, m, max(a.shape[2] for a in mats.values())))
+        for k, a in mats.items():
+            coef[k, :, :, : a.shape[2]] = a
+        nb = np.where(self._nb_mask, self._nb_link, -1).astype(np.int64)
+        bounds = np.stack([self._obs_lo, self._obs_hi])
+        self._ip, self._fp = ip, fp
+        #: The arguments of ``_env_kernel.observe`` and ``finish_step`` after their per-step
+        #: arrays.
+        self._consts = (coef, nb, bounds, ip, fp)
 
     # -- spaces-related sizes ------------------------------------------------------------------
     @property
@@ -326,9 +374,15 @@ class NCSCore:
         """Threshold for action ``a`` in [-1, 1]: log-uniform on [eps_min, eps_max],
         ``eps = eps_min * (eps_max / eps_min) ** ((a + 1) / 2)`` (float64)."""
         cfg = self.cfg
-        lo, hi = math.log(cfg.eps_min), math.log(cfg.eps_max)
-        a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
-        return np.clip(np.exp(lo + (a + 1.0) * 0.5 * (hi - lo)), cfg.eps_min, cfg.eps_max)
+        a = np.asarray(a, dtype=np.float64)
+        # This runs every step: the clipping and the affine map in compiled loops (a numpy
+        # call on a few numbers costs about a microsecond), the exponential in numpy, whose
+        # SIMD exp can differ in the last bit from the C library's that compiled code calls.
+        eps = np.empty(a.size)
+        EK.log_scale_exponent(a.ravel(), eps, math.log(cfg.eps_min), math.log(cfg.eps_max))
+        np.exp(eps, out=eps)
+        EK.clip_in_place(eps, cfg.eps_min, cfg.eps_max)
+        return eps.reshape(a.shape) if a.ndim else eps[0]
 
     def action_from_eps(self, eps) -> np.ndarray:
         """Inverse of :meth:`eps_from_action` (clipped to [-1, 1])."""
@@ -378,7 +432,7 @@ class NCSCore:
             x0 = options.get("x0")
         x0s = self._x0_batch(x0)
         self._reset_copies(np.arange(self.B), x0s)
-        return self._observe().astype(np.float32), self._reset_infos()
+        return self._observe(), self._reset_infos()
 
     def _x0_batch(self, x0) -> np.ndarray:
         N, n, B = self.N, self.n, self.B
@@ -426,8 +480,8 @@ class NCSCore:
             self._truncated[idx] = False
             self._step_count[idx] = 0
         # The a-posteriori bound uses the largest |y| and |y_s| seen in the episode, t = 0 included.
-        self._rho[idx] = self._observed_rho()[idx]
-        self._ys_max[idx] = self._navigator_abs_max()[idx]
+        EK.grow_maxima(np.asarray(idx, dtype=np.int64), self.state.X, self._consts[0],
+                       self._ip, self._rho, self._ys_max)  # fmt: skip
         # Every agent broadcasts at t = 0 (those broadcasts count).
         force = np.zeros((self.N, self.B), dtype=np.bool_)
         force[:, idx] = True
@@ -449,6 +503,12 @@ class NCSCore:
         Threshold mode takes finite values in [-1, 1] (1e-6 of slack, then clipped), broadcast
         mode exactly 0 or 1; integer and float inputs of any width are accepted, strings and
         objects are not. Errors name the agent (and the copy when B > 1) and the value."""
+        a = self._action_array(actions)
+        self._check_action_values(a)
+        return a
+
+    def _action_array(self, actions) -> np.ndarray:
+        """``actions`` as a float64 (N, B) array after the type and shape checks."""
         B, N = self.B, self.N
         try:
             a = np.asarray(actions)
@@ -464,30 +524,27 @@ class NCSCore:
             a = a[..., 0]
         if a.shape != (B, N):
             raise ActionError(f"actions: expected shape ({B}, {N}) or ({B}, {N}, 1), got {a.shape}")
-        a = a.astype(np.float64)
-        bad = ~np.isfinite(a)
-        if bad.any():
-            b, i = np.argwhere(bad)[0]
+        return np.ascontiguousarray(a.astype(np.float64).T)
+
+    def _check_action_values(self, a: np.ndarray) -> None:
+        """Raise for the first (copy-major) non-finite action of ``a`` (N, B), then for the
+        first outside the action mode's values."""
+        threshold = self.cfg.action_mode == "threshold"
+        b, i, kind = EK.first_bad_action(a, threshold)
+        if kind < 0:
+            return
+        value = float(a[i, b])
+        if kind == 0:
+            raise ActionError(f"actions: {self._who(b, i)} has a non-finite action {value!r}")
+        if threshold:
             raise ActionError(
-                f"actions: {self._who(b, i)} has a non-finite action {float(a[b, i])!r}"
+                f"actions: {self._who(b, i)} has action {value!r} outside [-1, 1] "
+                "(threshold mode maps [-1, 1] to [eps_min, eps_max] on a log scale)"
             )
-        if self.cfg.action_mode == "threshold":
-            out = (a < -1.0 - 1e-6) | (a > 1.0 + 1e-6)
-            if out.any():
-                b, i = np.argwhere(out)[0]
-                raise ActionError(
-                    f"actions: {self._who(b, i)} has action {float(a[b, i])!r} outside [-1, 1] "
-                    "(threshold mode maps [-1, 1] to [eps_min, eps_max] on a log scale)"
-                )
-        else:
-            out = (a != 0.0) & (a != 1.0)
-            if out.any():
-                b, i = np.argwhere(out)[0]
-                raise ActionError(
-                    f"actions: {self._who(b, i)} has action {float(a[b, i])!r}; broadcast mode "
-                    "takes 0 (stay silent) or 1 (broadcast now)"
-                )
-        return np.ascontiguousarray(a.T)
+        raise ActionError(
+            f"actions: {self._who(b, i)} has action {value!r}; broadcast mode "
+            "takes 0 (stay silent) or 1 (broadcast now)"
+        )
 
     @property
     def worst_step_cost(self) -> float:
@@ -503,131 +560,78 @@ class NCSCore:
         module docstring)."""
         if self.state is None:
             raise InvalidArgumentError("step called before reset: call reset(seed=...) first")
+        obs, blocks, done, ended = self._step(self._action_array(actions))
+        # Every array returned is new (views of this step's blocks): callers may keep them.
+        infos = {key: blocks[k][row] for key, (k, row) in _INFO_ROWS.items()}
+        fl, _, fg = blocks
+        if self.autoreset and ended:
+            idx = np.flatnonzero(done)
+            infos["final_observation"] = obs.copy()
+            infos["final_state"] = self.state_array()
+            infos["_final"] = done
+            self._reset_copies(idx, np.stack([self._draw_x0(b) for b in idx]))
+            self._observe(idx, obs)
+        return obs, fl[EK.FL_REWARD], fg[EK.FG_TERMINATED], fg[EK.FG_TRUNCATED], infos
+
+    def _step(self, a: np.ndarray):
+        """One step of every copy for the actions ``a`` (N, B) float64 (values unchecked).
+
+        Returns ``(obs (B, N, D) float32, (fl, it, fg), done (B,), ended)``: the output blocks
+        of ``_env_kernel.finish_step`` (rows ``EK.FL_*``, ``EK.IT_*``, ``EK.FG_*``, each (B, N)),
+        the copies that ended in this step and how many. No auto-reset: that is :meth:`step`'s.
+        The dict view reads the blocks directly, so this is the whole step but for the dicts.
+        """
+        self._check_action_values(a)
         cfg, N, B = self.cfg, self.N, self.B
-        a = self.check_actions(actions)
         st = self.state
-        live = ~(self._diverged | self._truncated)  # (B,) copies that take this step
         if cfg.action_mode == "threshold":
             eps = self.eps_from_action(a)
             st.Q[:N] = eps
             force = None
-            self._eps_prev[:, live] = eps[:, live]
         else:
+            eps = a  # not read in broadcast mode
             force = a > 0.5
         c = Counters.zeros(N, B)
         advance(self.network, st, cfg.substeps_per_decision, cfg.substep, self._trigger,
                 force=force, counters=c, xmax=cfg.divergence_bound, threads=self.threads)
-        self._step_count += live
-        self._total_bcast += c.bcount
-        diverged = (st.status == K.ST_DIVERGED) & live
-        self._diverged |= diverged
-        span = cfg.decision_period
-        # Step means of max_i ||y_s - y_id|| and of max_i ||y - y_s||, and per agent; the
-        # kernel keeps them finite, the caps keep the reward bounded.
-        e_nav = _capped(c.acc[0] / span)
-        e_real = c.acc[1] / span
-        per_agent_nav = _capped(c.acc_agent[:N] / span)  # (N, B)
-        bc = np.minimum(c.bcount, BROADCAST_CAP_PER_SUBSTEP * cfg.substeps_per_decision)
-        bc = bc.astype(np.float64)
-        if cfg.reward_scope == "team":
-            cost = cfg.comm_cost * bc.mean(axis=0) + cfg.error_weight * e_nav  # (B,)
-            rewards = -np.broadcast_to(cost, (N, B))
-        else:
-            rewards = -(cfg.comm_cost * (self._hood @ bc)
-                        + cfg.error_weight * (self._hood @ per_agent_nav))  # fmt: skip
-        rewards = np.array(rewards, dtype=np.float64)
-        # A diverged episode pays a full episode at the worst step cost on top of what it paid,
-        # so its return is below that of any episode that runs to the horizon.
-        rewards[:, diverged] -= cfg.max_cycles * self.worst_step_cost
-        rewards[:, ~live] = 0.0
-        newly_truncated = (self._step_count >= cfg.max_cycles) & live & ~diverged
-        self._truncated |= newly_truncated
-        st.status[newly_truncated] = _ST_FINISHED
-        obs = self._observe()
-        self._rho = np.maximum(self._rho, self._observed_rho())
-        self._ys_max = np.maximum(self._ys_max, self._navigator_abs_max())
-        infos = {
-            "broadcasts": c.bcount.T.copy(),
-            "broadcasts_total": self._total_bcast.T.copy(),
-            "nav_ideal_error": np.repeat(e_nav[:, None], N, axis=1),
-            "real_nav_error": np.repeat(e_real[:, None], N, axis=1),
-            # Maxima over the step's substep grid (the means above are trapezoid averages).
-            "nav_ideal_error_max": np.repeat(c.acc[2][:, None], N, axis=1),
-            "real_nav_error_max": np.repeat(c.acc[3][:, None], N, axis=1),
-            "nav_ideal_error_agent": per_agent_nav.T.copy(),
-            "diverged": np.repeat(self._diverged[:, None], N, axis=1),
-            "time": np.repeat((st.kstep * cfg.substep)[:, None], N, axis=1),
-        }
-        terminated = np.repeat(self._diverged[:, None], N, axis=1)
-        truncated = np.repeat(self._truncated[:, None], N, axis=1)
-        done = diverged | newly_truncated
-        if self.autoreset and done.any():
-            idx = np.flatnonzero(done)
-            infos["final_observation"] = obs.astype(np.float32)
-            infos["final_state"] = self.state_array()
-            infos["_final"] = done.copy()
-            self._reset_copies(idx, np.stack([self._draw_x0(b) for b in idx]))
-            obs[idx] = self._observe()[idx]
-        return obs.astype(np.float32), rewards.T.copy(), terminated, truncated, infos
+        hood = _NO_HOOD if cfg.reward_scope == "team" else self._hood_costs(c)
+        obs = np.empty((B, N, self.layout.size), dtype=np.float32)
+        fl = np.empty((EK.FL_ROWS, B, N))
+        it = np.empty((EK.IT_ROWS, B, N), dtype=np.int64)
+        fg = np.empty((EK.FG_ROWS, B, N), dtype=np.bool_)
+        done = np.empty(B, dtype=np.bool_)
+        ended = EK.finish_step(
+            st.X, st.H, st.kstep, st.status, c.bcount, c.acc, c.acc_agent, eps, self._eps_prev,
+            self._step_count, self._total_bcast, self._diverged, self._truncated, self._rho,
+            self._ys_max, hood, obs, fl, it, fg, done, *self._consts,
+        )  # fmt: skip
+        return obs, (fl, it, fg), done, ended
+
+    def _hood_costs(self, c: Counters) -> np.ndarray:
+        """Neighbourhood averages (2, N, B) of the capped broadcasts and own errors (numpy's
+        matrix product, as the reward has always been computed)."""
+        costs = EK.agent_costs(c.bcount, c.acc_agent, self._ip, self._fp)
+        return np.stack([self._hood @ costs[0], self._hood @ costs[1]])
 
     # -- observations and state ----------------------------------------------------------------
     def _view(self, block: str) -> np.ndarray:
         X = self.state.X.reshape(self.N, self._d, self.B)
         return X[:, self._lay[block], :]  # (N, dim, B)
 
-    def _observed_rho(self) -> np.ndarray:
-        y = np.einsum("imn,inb->imb", self._C, self._view("x"))
-        return np.abs(y).max(axis=(0, 1))
-
     def navigator_input(self) -> np.ndarray:
         """``u_s`` (N, m, B) from the navigator state and the held broadcasts."""
-        N, m, B = self.N, self.m, self.B
-        alg = self._alg
-        H = self.state.H
-        own = H[: N * m].reshape(N, m, B)
-        agg = H[N * m : 2 * N * m].reshape(N, m, B)
-        ys = np.einsum("imn,inb->imb", self._C, self._view("x_s"))
-        u = (np.einsum("ijk,ikb->ijb", alg.Hy, ys) + np.einsum("ijk,ikb->ijb", alg.Ho, own)
-             + np.einsum("ijk,ikb->ijb", alg.Hn, agg) + alg.h0[:, :, None])  # fmt: skip
-        if self.p:
-            u = u + np.einsum("ijk,ikb->ijb", alg.Hz, self._view("z_s"))
-        return u
+        X, coef, ip = self.state.X, self._consts[0], self._ip
+        return EK.navigator_input(X, self.state.H, EK.outputs(X, coef, ip, ip[EK.I_XS]), coef, ip)
 
-    def _observe(self) -> np.ndarray:
-        """Every copy's observations (B, N, D) float64, clipped to :meth:`obs_bounds`."""
-        N, m, B, L = self.N, self.m, self.B, self.layout
-        cfg = self.cfg
+    def _observe(self, copies=None, out=None) -> np.ndarray:
+        """Observations (B, N, D) float32, clipped to :meth:`obs_bounds`, of ``copies`` (default
+        all) written into ``out`` (default a new array, the other copies' rows undefined)."""
         st = self.state
-        H = st.H
-        o_own, _, o_tl, _, o_held = (int(v) for v in K.held_offsets(N, m, self._d))
-        ys = np.einsum("imn,inb->imb", self._C, self._view("x_s"))  # (N, m, B)
-        own = H[o_own : o_own + N * m].reshape(N, m, B)
-        t = st.kstep * cfg.substep  # (B,)
-        # Time to go from the substep count, so that it is exactly 0 at the horizon.
-        to_go = (cfg.max_cycles * cfg.substeps_per_decision - st.kstep) * cfg.substep
-        obs = np.zeros((B, N, L.size), dtype=np.float64)
-        obs[:, :, L["y_s"]] = ys.transpose(2, 0, 1)
-        obs[:, :, L["u_s"]] = self.navigator_input().transpose(2, 0, 1)
-        obs[:, :, L["last_broadcast"]] = own.transpose(2, 0, 1)
-        obs[:, :, L["gap"]] = (ys - own).transpose(2, 0, 1)
-        tl = H[o_tl : o_tl + N]  # (N, B)
-        obs[:, :, L["time_since_broadcast"]] = (t[None, :] - tl).T[:, :, None]
-        obs[:, :, L["time"]] = np.broadcast_to(t[:, None, None], (B, N, 1))
-        obs[:, :, L["time_to_go"]] = np.broadcast_to(to_go[:, None, None], (B, N, 1))
-        obs[:, :, L["eps_prev"]] = self._eps_prev.T[:, :, None]
-        held = H[o_held:].reshape(-1, m, B)  # (E, m, B)
-        nb = held[self._nb_link] - ys[:, None, :, :]  # (N, max_deg, m, B)
-        nb = np.where(self._nb_mask[:, :, None, None], nb, 0.0)
-        obs[:, :, L["neighbours"]] = nb.transpose(3, 0, 1, 2).reshape(B, N, -1)
-        obs[:, :, L["neighbour_mask"]] = self._nb_mask[None].astype(np.float64)
-        if cfg.observe_real:
-            y = np.einsum("imn,inb->imb", self._C, self._view("x"))
-            obs[:, :, L["y_real"]] = y.transpose(2, 0, 1)
-        # The state is finite (the integrator keeps a diverged copy's last finite state), but
-        # make sure no NaN can ever reach an observation.
-        np.nan_to_num(obs, copy=False, nan=0.0)
-        np.clip(obs, self._obs_lo, self._obs_hi, out=obs)
-        return obs
+        if out is None:
+            out = np.empty((self.B, self.N, self.layout.size), dtype=np.float32)
+        copies = np.arange(self.B) if copies is None else np.asarray(copies, dtype=np.int64)
+        EK.observe(out, copies, st.X, st.H, st.kstep, self._eps_prev, *self._consts)
+        return out
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Finite lower and upper bounds (float32) of an agent's observation: output-like
@@ -652,10 +656,6 @@ class NCSCore:
         out = np.concatenate([st.X, st.H[: 2 * N * m], t], axis=0).T
         bound = self.cfg.divergence_bound
         return np.clip(out, -bound, bound).astype(np.float32)
-
-    def _navigator_abs_max(self) -> np.ndarray:
-        ys = np.einsum("imn,inb->imb", self._C, self._view("x_s"))
-        return np.abs(ys).max(axis=(0, 1))
 
     def error_bound(self, b: int = 0) -> float:
         """A-posteriori bound (19) for copy ``b``, with the largest |y| of the episode so far as

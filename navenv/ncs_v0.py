@@ -18,6 +18,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
+from navenv import _env_kernel as EK
 from navenv.env_core import NCSConfig, NCSCore
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
 from navenv.simulator import Signals
@@ -206,57 +207,56 @@ class NCSParallelEnv(ParallelEnv):
         self._record(np.ones(self.core.N, dtype=np.int64))
 
     def _actions_array(self, actions) -> np.ndarray:
+        """The actions as the core's (N, 1) float64 array (values checked by the core)."""
         if not isinstance(actions, dict):
             raise ActionError(
                 f"actions: expected a dict agent -> action, got {type(actions).__name__}"
             )
-        missing = [a for a in self.agents if a not in actions]
-        extra = [a for a in actions if a not in self.agents]
-        if missing or extra:
+        if actions.keys() != set(self.agents):
+            missing = [a for a in self.agents if a not in actions]
+            extra = [a for a in actions if a not in self.agents]
             raise ActionError(
                 f"actions: missing agents {missing} and unexpected agents {extra}; give one "
                 f"action for each of {self.agents}"
             )
-        out = np.zeros((1, self.core.N))
+        values = [0.0] * self.core.N
+        index = self._index
         for a, v in actions.items():
-            try:
-                arr = np.asarray(v)
-            except Exception as exc:  # any failure to convert is the user's input
-                raise ActionError(f"actions[{a!r}]: expected a number, got {v!r}") from exc
-            numeric = np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_
-            if arr.dtype == object or not numeric or np.issubdtype(arr.dtype, np.complexfloating):
-                raise ActionError(f"actions[{a!r}]: expected a real number, got {v!r}")
-            if arr.size != 1:
-                raise ActionError(
-                    f"actions[{a!r}]: expected a single value, got {v!r} of shape {arr.shape}"
-                )
-            # Range and finiteness are checked by the core, whose messages name the agent.
-            out[0, self._index[a]] = float(arr.reshape(()))
-        return out
+            values[index[a]] = _action_value(a, v)
+        return np.array(values).reshape(-1, 1)
 
     def step(self, actions):
         if not self.agents:
             raise InvalidArgumentError("step called on a finished episode: call reset() first")
-        obs, rew, term, trunc, info = self.core.step(self._actions_array(actions))
-        self._record(info["broadcasts"][0])
-        bound = self.core.error_bound(0)
-        agents = list(self.agents)
-        infos = {}
+        core = self.core
+        obs, (fl, it, fg), _, _ = core._step(self._actions_array(actions))
+        self._record(it[EK.IT_BROADCASTS, 0])
+        bound = core.error_bound(0)
+        # Copy 0's rows as Python lists: one tolist per block instead of a numpy scalar per
+        # agent and key (the per-agent values are Python floats, ints and bools).
+        fl, it, fg = fl[:, 0].tolist(), it[:, 0].tolist(), fg[:, 0].tolist()
+        reward, nav, real, time = fl[EK.FL_REWARD], fl[EK.FL_NAV], fl[EK.FL_REAL], fl[EK.FL_TIME]
+        bcast, total = it[EK.IT_BROADCASTS], it[EK.IT_TOTAL]
+        term, trunc, div = fg[EK.FG_TERMINATED], fg[EK.FG_TRUNCATED], fg[EK.FG_DIVERGED]
+        rows = obs[0]
+        agents = self.agents
+        index = self._index
+        observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
         for a in agents:
-            i = self._index[a]
+            i = index[a]
+            observations[a] = rows[i]
+            rewards[a] = reward[i]
+            terminations[a] = term[i]
+            truncations[a] = trunc[i]
             infos[a] = {
-                "broadcasts": int(info["broadcasts"][0, i]),
-                "broadcasts_total": int(info["broadcasts_total"][0, i]),
-                "nav_ideal_error": float(info["nav_ideal_error"][0, i]),
-                "real_nav_error": float(info["real_nav_error"][0, i]),
+                "broadcasts": bcast[i],
+                "broadcasts_total": total[i],
+                "nav_ideal_error": nav[i],
+                "real_nav_error": real[i],
                 "error_bound_a_posteriori": bound,
-                "diverged": bool(info["diverged"][0, i]),
-                "time": float(info["time"][0, i]),
+                "diverged": div[i],
+                "time": time[i],
             }
-        observations = {a: obs[0, self._index[a]] for a in agents}
-        rewards = {a: float(rew[0, self._index[a]]) for a in agents}
-        terminations = {a: bool(term[0, self._index[a]]) for a in agents}
-        truncations = {a: bool(trunc[0, self._index[a]]) for a in agents}
         self.agents = [a for a in agents if not (terminations[a] or truncations[a])]
         if self.render_mode == "human":
             self.render()
@@ -355,6 +355,38 @@ class NCSParallelEnv(ParallelEnv):
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+
+
+#: Action types that are valid numbers as they come, converted by ``float`` to what the general
+#: path of ``_action_value`` gives them; it runs for anything else (and does the rejecting).
+_SCALAR_TYPES = frozenset({float, bool, np.float64, np.float32, np.float16, np.bool_, np.int8,
+                           np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32,
+                           np.uint64})  # fmt: skip
+
+
+def _action_value(agent: str, v) -> float:
+    """One agent's action as a float: a real number, or an array holding exactly one."""
+    # The usual cases first, without numpy's type machinery (this runs for every agent and step).
+    t = type(v)
+    if t in _SCALAR_TYPES:
+        return float(v)
+    if t is int and -(2**63) <= v < 2**63:  # larger ints are objects to numpy: rejected below
+        return float(v)
+    if t is np.ndarray and v.dtype.kind in "biuf" and v.size == 1:
+        return float(v.item())
+    try:
+        arr = np.asarray(v)
+    except Exception as exc:  # any failure to convert is the user's input
+        raise ActionError(f"actions[{agent!r}]: expected a number, got {v!r}") from exc
+    numeric = np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_
+    if arr.dtype == object or not numeric or np.issubdtype(arr.dtype, np.complexfloating):
+        raise ActionError(f"actions[{agent!r}]: expected a real number, got {v!r}")
+    if arr.size != 1:
+        raise ActionError(
+            f"actions[{agent!r}]: expected a single value, got {v!r} of shape {arr.shape}"
+        )
+    # Range and finiteness are checked by the core, whose messages name the agent.
+    return float(arr.reshape(()))
 
 
 def _check_keywords(kwargs: dict, extra: tuple[str, ...] = ()) -> None:

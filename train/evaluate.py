@@ -21,7 +21,10 @@ Per policy (means over episodes, each with a 95% t-interval ``*_ci95``):
 - ``nav_ideal_error_transient`` (t < 2 s, ``--transient``) and ``nav_ideal_error_steady``
   (t >= 2 s) time averages, and ``nav_ideal_error_steady_max``;
 - ``return_mean``: the episode return (mean over agents), at the env's reward weights;
-- ``diverged_fraction``, ``action_mode``, ``seconds`` and ``per_episode`` arrays.
+- ``diverged_fraction``, ``action_mode``, ``seconds`` and ``per_episode`` arrays;
+- under a channel (``--channel``): ``delivery_ratio`` (packets delivered / sent, the t = 0
+  packets included), ``loss_ratio`` (lost / sent) and ``held_age_mean`` (the age of the values
+  receivers hold, averaged over links and decision instants).
 
 A diverged episode counts over the time it ran (its rate and time averages use its own
 duration; the env caps each step's error at 100); the diverged fraction says how many there are.
@@ -84,6 +87,8 @@ _MEANS = (
     "real_nav_error_max", "return_mean", "nav_ideal_error_transient", "nav_ideal_error_steady",
     "nav_ideal_error_steady_max",
 )  # fmt: skip
+#: Reported when the environment has a channel.
+_CHANNEL_MEANS = ("delivery_ratio", "loss_ratio", "held_age_mean")
 
 
 # -- statistics -------------------------------------------------------------------------------
@@ -141,6 +146,11 @@ def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float =
     steps = np.zeros(B, dtype=np.int64)
     diverged = np.zeros(B, dtype=bool)
     done = np.zeros(B, dtype=bool)
+    channel = "packets_sent" in info
+    if channel:
+        packets = {key: info[key].astype(np.float64) for key in ("packets_sent",
+                   "packets_delivered", "packets_lost")}  # fmt: skip
+        age_sum = np.zeros(B)
     for k in range(S):
         state = core.state_array() if policy.needs_state else None
         obs, rew, term, trunc, info = core.step(policy.act(obs, state=state))
@@ -157,6 +167,10 @@ def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float =
         max_real = np.where(live, np.maximum(max_real, np.maximum(real_k, e_real[:, k])),
                             max_real)  # fmt: skip
         totals[live] = info["broadcasts_total"][live].sum(axis=1)
+        if channel:
+            for key, arr in packets.items():
+                arr[live] = info[key][live]
+            age_sum[live] += info["held_age_mean"][live]
         steps[live] += 1
         diverged |= live & np.asarray(info["diverged"])[:, 0]
         done |= term[:, 0] | trunc[:, 0]
@@ -179,6 +193,12 @@ def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float =
                               np.nanmax(np.where(np.isfinite(steady), steady, -np.inf), axis=1),
                               np.nan)  # fmt: skip
         duration = steps * dp
+        extra = {}
+        if channel:
+            sent = np.maximum(packets["packets_sent"], 1.0)
+            extra = {"delivery_ratio": packets["packets_delivered"] / sent,
+                     "loss_ratio": packets["packets_lost"] / sent,
+                     "held_age_mean": age_sum / np.maximum(steps, 1)}  # fmt: skip
         return {
             "broadcast_rate": totals / (N * np.maximum(duration, dp)),
             "broadcasts": totals,
@@ -192,13 +212,14 @@ def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float =
             "nav_ideal_error_steady_max": steady_max,
             "diverged": diverged.astype(np.float64),
             "duration": duration.astype(np.float64),
+            **extra,
         }
 
 
 def summarize(per_episode: dict) -> dict:
     """Means with 95% intervals (and the worst maxima, the diverged fraction)."""
     out: dict = {}
-    for key in _MEANS:
+    for key in _MEANS + tuple(k for k in _CHANNEL_MEANS if k in per_episode):
         m, ci = mean_ci(per_episode[key])
         out[key] = m
         out[key + "_ci95"] = ci
@@ -639,7 +660,7 @@ def env_kwargs_from_args(args) -> dict:
     if skw:
         kw["scenario_kwargs"] = skw
     for key in ("decision_period", "horizon", "comm_cost", "error_weight", "eps_min", "eps_max",
-                "substep"):  # fmt: skip
+                "substep", "channel"):  # fmt: skip
         value = getattr(args, key)
         if value is not None:
             kw[key] = value
@@ -709,6 +730,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--error-weight", type=float, help="weight of the error (env default)")
     g.add_argument("--eps-min", type=float, help="smallest threshold action (env default)")
     g.add_argument("--eps-max", type=float, help="largest threshold action (env default)")
+    g.add_argument("--channel", help="communication channel, e.g. delay:0.05+bernoulli:0.2 "
+                   "(navenv.channels; default: ideal)")
     o = ap.add_argument_group("run")
     o.add_argument("--transient", type=float, default=TRANSIENT,
                    help="transient window for the nav-ideal error, seconds (2)")

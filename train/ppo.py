@@ -171,6 +171,9 @@ class PPOConfig:
     """Price of one broadcast in the reward; None: the environment's default."""
     error_weight: float | None = None
     """Weight of the navigator-ideal error in the reward; None: the environment's default."""
+    channel: str | None = None
+    """Communication channel (navenv.channels name, e.g. ``delay:0.05+bernoulli:0.2``); None:
+    every broadcast arrives at once."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Further environment keywords (``reward_scope``, ``eps_min``, ``horizon``,
     ``scenario_kwargs``, ...); JSON on the command line, a table in TOML."""
@@ -271,7 +274,7 @@ class PPOConfig:
 
 #: Config fields that are environment keywords (they may not also appear in env_kwargs).
 _ENV_FIELDS = ("action_mode", "scenario", "uncertainty", "num_agents", "graph", "decision_period",
-               "max_cycles", "comm_cost", "error_weight")  # fmt: skip
+               "max_cycles", "comm_cost", "error_weight", "channel")  # fmt: skip
 
 
 # -- command line and TOML ----------------------------------------------------------------------
@@ -454,7 +457,7 @@ def env_kwargs(cfg: PPOConfig) -> dict:
     else:
         kw.update(pieces)
     kw["action_mode"] = cfg.action_mode
-    for k in ("decision_period", "max_cycles", "comm_cost", "error_weight"):
+    for k in ("decision_period", "max_cycles", "comm_cost", "error_weight", "channel"):
         if getattr(cfg, k) is not None:
             kw[k] = getattr(cfg, k)
     return kw
