@@ -35,7 +35,17 @@ from navenv.dynamics import local_layout
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
 from navenv.network import Network
 from navenv.scenarios import make_scenario
-from navenv.simulator import DIVERGENCE_BOUND, Counters, advance, check_x0, initial_state
+from navenv.channels import Channel, make_channel
+from navenv.simulator import (
+    DIVERGENCE_BOUND,
+    Counters,
+    advance,
+    attach_channel,
+    channel_rows,
+    check_x0,
+    initial_state,
+    reset_channel,
+)
 from navenv.triggers import Event, Never
 
 __all__ = ["ACTION_MODES", "NCSConfig", "NCSCore", "ObservationLayout"]
@@ -68,7 +78,8 @@ class ObservationLayout:
         return list(self.slices)
 
     @classmethod
-    def build(cls, m: int, max_deg: int, observe_real: bool) -> ObservationLayout:
+    def build(cls, m: int, max_deg: int, observe_real: bool,
+              observe_age: bool = False) -> ObservationLayout:
         fields = [
             ("y_s", m),  # navigator output
             ("u_s", m),  # navigator input
@@ -83,6 +94,9 @@ class ObservationLayout:
         ]
         if observe_real:
             fields.append(("y_real", m))
+        if observe_age:
+            # Seconds since each held neighbour value was sent (padded with 0).
+            fields.append(("age", max_deg))
         slices, start = {}, 0
         for name, size in fields:
             slices[name] = slice(start, start + size)
@@ -106,6 +120,8 @@ class NCSConfig:
     error_weight: float
     reward_scope: str
     observe_real: bool
+    channel: Channel | None
+    observe_age: bool
     x0_low: float
     x0_high: float
     x0_sampler: Callable | None
@@ -119,7 +135,8 @@ class NCSConfig:
         "scenario", "scenario_kwargs", "network", "graph", "num_agents", "models", "algorithm",
         "uncertainty", "omega", "decision_period", "substep", "horizon", "max_cycles",
         "action_mode", "eps_min", "eps_max", "comm_cost", "error_weight", "reward_scope",
-        "observe_real", "x0_low", "x0_high", "x0_sampler", "divergence_bound",
+        "observe_real", "x0_low", "x0_high", "x0_sampler", "divergence_bound", "channel",
+        "observe_age",
     )  # fmt: skip
 
     @classmethod
@@ -184,6 +201,8 @@ class NCSConfig:
             comm_cost=number(kw.get("comm_cost", DEFAULT_COMM_COST), "comm_cost", allow_zero=True),
             error_weight=number(kw.get("error_weight", 1.0), "error_weight", allow_zero=True),
             reward_scope=scope, observe_real=bool(kw.get("observe_real", False)),
+            channel=make_channel(kw.get("channel")),
+            observe_age=bool(kw.get("observe_age", False)),
             x0_low=x0_low, x0_high=x0_high, x0_sampler=sampler,
             divergence_bound=number(kw.get("divergence_bound", DIVERGENCE_BOUND),
                                   "divergence_bound"),
@@ -295,13 +314,15 @@ class NCSCore:
         self.agent_names = [f"agent_{i}" for i in range(self.N)]
         g = net.graph
         self.max_deg = max(1, g.max_in_neighbours)
-        self.layout = ObservationLayout.build(self.m, self.max_deg, self.cfg.observe_real)
+        self.layout = ObservationLayout.build(self.m, self.max_deg, self.cfg.observe_real,
+                                              self.cfg.observe_age)
         self._lay = local_layout(self.n, self.m, self.p)
         self._d = self._lay["size"].stop
         # Padded in-neighbour link table (N, max_deg) and its mask.
         counts = np.diff(g.indptr)
         self._nb_mask = (np.arange(self.max_deg)[None, :] < counts[:, None])
         self._nb_link = np.where(self._nb_mask, g.indptr[:-1, None] + np.arange(self.max_deg), 0)
+        self._link_src = np.asarray(g.src, dtype=np.int64)
         # Closed neighbourhoods (self included) for the neighbourhood reward.
         adj = (g.adjacency() != 0).astype(np.float64) + np.eye(self.N)
         self._hood = adj / adj.sum(axis=1, keepdims=True)
@@ -368,7 +389,8 @@ class NCSCore:
 
     @property
     def state_dim(self) -> int:
-        return self.N * self._d + 2 * self.N * self.m + 1
+        links = self.network.graph.num_links if self.cfg.channel is not None else 0
+        return self.N * self._d + 2 * self.N * self.m + 1 + links * (self.m + 1)
 
     def eps_from_action(self, a: np.ndarray) -> np.ndarray:
         """Threshold for action ``a`` in [-1, 1]: log-uniform on [eps_min, eps_max],
@@ -453,7 +475,11 @@ class NCSCore:
         net = self.network
         unc = np.stack([net.sample_uncertainty(self._rngs[b]) for b in idx])
         fresh = initial_state(net, x0s, unc, self._trig_rows)
+        channel = self.cfg.channel
+        # Drawn after the uncertainty (without a channel the streams are as before).
+        seeds = [self._rngs[b].integers(2**32) for b in idx] if channel is not None else []
         if self.state is None or len(idx) == self.B:
+            attach_channel(fresh, net, channel, self.cfg.substep, np.array(seeds))
             self.state = fresh
             self._eps_prev = np.zeros((self.N, self.B))
             self._rho = np.zeros(self.B)
@@ -470,6 +496,8 @@ class NCSCore:
             st.Q[:, idx] = fresh.Q
             st.kstep[idx] = 0
             st.status[idx] = K.ST_RUNNING
+            if channel is not None:
+                reset_channel(st, channel_rows(st, net), idx, seeds)
             self._eps_prev[:, idx] = 0.0
             self._rho[idx] = 0.0
             self._ys_max[idx] = 0.0
@@ -490,7 +518,49 @@ class NCSCore:
         self._total_bcast[:, idx] += c.bcount[:, idx]
 
     def _reset_infos(self) -> dict:
-        return {"broadcasts_total": self._total_bcast.T.copy()}
+        return {"broadcasts_total": self._total_bcast.T.copy(), **self.channel_infos()}
+
+    def channel_infos(self) -> dict:
+        """Per agent (B, N), under a channel: its packets sent, delivered and lost this episode
+        (over its out-links, the t = 0 ones included), and the mean age of the values it holds."""
+        st = self.state
+        if st.chan is None:
+            return {}
+        rows = channel_rows(st, self.network)
+        src = self._link_src
+        out = {}
+        for key, name in (("packets_sent", "count"), ("packets_delivered", "delivered"),
+                          ("packets_lost", "lost")):
+            per_link = st.CI[rows.ints(name)]  # (E, B)
+            acc = np.zeros((self.N, self.B), dtype=np.int64)
+            np.add.at(acc, src, per_link)
+            out[key] = acc.T
+        age = self._ages()  # (B, N, max_deg)
+        deg = np.maximum(self._nb_mask.sum(axis=1), 1)
+        out["held_age_mean"] = (age * self._nb_mask).sum(axis=2) / deg
+        return out
+
+    def _ages(self) -> np.ndarray:
+        """(B, N, max_deg): seconds since each held in-neighbour value was sent (0 padding)."""
+        st = self.state
+        t = st.kstep * self.cfg.substep  # (B,)
+        if st.chan is not None:
+            sent = st.CF[channel_rows(st, self.network).floats("held_sent")]  # (E, B)
+        else:
+            o_tl = int(K.held_offsets(self.N, self.m, self._d)[2])
+            sent = st.H[o_tl:o_tl + self.N][self._link_src]  # sender's last broadcast
+        age = t[None, None, :] - sent[self._nb_link]  # (N, max_deg, B)
+        age = np.clip(age, 0.0, self.cfg.horizon) * self._nb_mask[:, :, None]
+        return np.moveaxis(age, -1, 0)
+
+    def _observe_age(self, obs: np.ndarray, copies=None) -> None:
+        if self.cfg.observe_age:
+            age = self._ages()
+            sl = self.layout["age"]
+            if copies is None:
+                obs[:, :, sl] = age
+            else:
+                obs[copies, :, sl] = age[copies]
 
     # -- step ----------------------------------------------------------------------------------
     def _who(self, b: int, i: int) -> str:
@@ -563,6 +633,7 @@ class NCSCore:
         obs, blocks, done, ended = self._step(self._action_array(actions))
         # Every array returned is new (views of this step's blocks): callers may keep them.
         infos = {key: blocks[k][row] for key, (k, row) in _INFO_ROWS.items()}
+        infos.update(self.channel_infos())
         fl, _, fg = blocks
         if self.autoreset and ended:
             idx = np.flatnonzero(done)
@@ -605,6 +676,7 @@ class NCSCore:
             self._step_count, self._total_bcast, self._diverged, self._truncated, self._rho,
             self._ys_max, hood, obs, fl, it, fg, done, *self._consts,
         )  # fmt: skip
+        self._observe_age(obs)
         return obs, (fl, it, fg), done, ended
 
     def _hood_costs(self, c: Counters) -> np.ndarray:
@@ -631,6 +703,7 @@ class NCSCore:
             out = np.empty((self.B, self.N, self.layout.size), dtype=np.float32)
         copies = np.arange(self.B) if copies is None else np.asarray(copies, dtype=np.int64)
         EK.observe(out, copies, st.X, st.H, st.kstep, self._eps_prev, *self._consts)
+        self._observe_age(out, copies)
         return out
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -645,15 +718,25 @@ class NCSCore:
             lo[L[name]], hi[L[name]] = 0.0, h
         lo[L["eps_prev"]], hi[L["eps_prev"]] = 0.0, self.cfg.eps_max
         lo[L["neighbour_mask"]], hi[L["neighbour_mask"]] = 0.0, 1.0
+        if "age" in L.slices:
+            lo[L["age"]], hi[L["age"]] = 0.0, h
         return lo, hi
 
     def state_array(self) -> np.ndarray:
         """Privileged global state per copy (B, state_dim): every layer's states, the held
-        own and neighbour-sum broadcasts, and the time."""
+        own and neighbour-sum broadcasts, the time, and under a channel the value held on each
+        link and its age."""
         st = self.state
         N, m = self.N, self.m
         t = (st.kstep * self.cfg.substep)[None, :]
-        out = np.concatenate([st.X, st.H[: 2 * N * m], t], axis=0).T
+        parts = [st.X, st.H[: 2 * N * m], t]
+        if st.chan is not None:
+            # What every receiver holds (link order) and how old it is.
+            o_held = int(K.held_offsets(N, m, self._d)[4])
+            E = self.network.graph.num_links
+            sent = st.CF[channel_rows(st, self.network).floats("held_sent")]
+            parts += [st.H[o_held:o_held + E * m], t - sent]
+        out = np.concatenate(parts, axis=0).T
         bound = self.cfg.divergence_bound
         return np.clip(out, -bound, bound).astype(np.float32)
 

@@ -75,6 +75,8 @@ class NCSParallelEnv(ParallelEnv):
                                      zero-padded
     neighbour_mask          D        1 for a real neighbour, 0 for padding
     y_real                  m        the agent's real output (only with ``observe_real=True``)
+    age                     D        seconds since each held neighbour value was sent, zero-
+                                     padded (only with ``observe_age=True``)
     ======================  =======  ====================================================
 
     Output-like fields are clipped to ``[-1000, 1000]``; times lie in ``[0, horizon]``.
@@ -91,7 +93,16 @@ class NCSParallelEnv(ParallelEnv):
     return is below that of any episode that reaches the horizon: ending early never pays.
     ``infos[agent]`` holds the decomposition: ``broadcasts`` (this step), ``broadcasts_total``,
     ``nav_ideal_error``, ``real_nav_error``, ``error_bound_a_posteriori`` (bound (19) with the
-    observed max |y| as rho_y; inf where (17) fails), ``diverged``, ``time``.
+    observed max |y| as rho_y; inf where (17) fails), ``diverged``, ``time``; under a channel
+    also ``packets_sent``, ``packets_delivered``, ``packets_lost`` (this episode, over the
+    agent's out-links, the t = 0 packets included) and ``held_age_mean`` (mean age of the values
+    the agent holds).
+
+    Communication
+    -------------
+    ``channel`` (a :mod:`navenv.channels` object or name such as ``"delay:0.05+bernoulli:0.2"``;
+    default: every broadcast arrives at once) delays and loses packets per directed link; the
+    channel's draws come from each episode's seed, after the uncertainty's.
 
     Starting State
     --------------
@@ -120,7 +131,8 @@ class NCSParallelEnv(ParallelEnv):
     naming the agent and the value; numpy integers and floats of any width are accepted.
 
     ``state()`` (after ``reset``) is the privileged global state in ``state_space``: every
-    layer's states, the held broadcasts and the time, clipped to ``divergence_bound``.
+    layer's states, the held broadcasts and the time (under a channel also the value held on
+    each link and its age), clipped to ``divergence_bound``.
 
     Arguments
     ---------
@@ -128,9 +140,9 @@ class NCSParallelEnv(ParallelEnv):
     or network pieces ``graph``, ``num_agents``, ``models``, ``algorithm``, ``uncertainty``,
     ``omega`` (not both); ``decision_period`` (0.05 s), ``substep`` (1e-3 s, a divisor of the
     decision period), ``horizon`` (10 s) or ``max_cycles``; ``action_mode``; ``eps_min`` (0.01),
-    ``eps_max`` (2.0); ``comm_cost`` (0.01), ``error_weight`` (1.0), ``reward_scope``;
-    ``observe_real`` (False); ``x0_low``, ``x0_high``, ``x0_sampler``; ``divergence_bound``;
-    ``render_mode``.
+    ``eps_max`` (2.0); ``comm_cost`` (0.5), ``error_weight`` (1.0), ``reward_scope``;
+    ``observe_real`` (False); ``channel`` (None), ``observe_age`` (False); ``x0_low``,
+    ``x0_high``, ``x0_sampler``; ``divergence_bound``; ``render_mode``.
 
     Version History
     ---------------
@@ -257,6 +269,11 @@ class NCSParallelEnv(ParallelEnv):
                 "diverged": div[i],
                 "time": time[i],
             }
+        if core.cfg.channel is not None:
+            for key, arr in core.channel_infos().items():
+                row = arr[0].tolist()
+                for a in agents:
+                    infos[a][key] = row[index[a]]
         self.agents = [a for a in agents if not (terminations[a] or truncations[a])]
         if self.render_mode == "human":
             self.render()

@@ -148,7 +148,7 @@ def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float =
     done = np.zeros(B, dtype=bool)
     channel = "packets_sent" in info
     if channel:
-        packets = {key: info[key].astype(np.float64) for key in ("packets_sent",
+        packets = {key: info[key].sum(axis=1).astype(np.float64) for key in ("packets_sent",
                    "packets_delivered", "packets_lost")}  # fmt: skip
         age_sum = np.zeros(B)
     for k in range(S):
@@ -169,8 +169,8 @@ def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float =
         totals[live] = info["broadcasts_total"][live].sum(axis=1)
         if channel:
             for key, arr in packets.items():
-                arr[live] = info[key][live]
-            age_sum[live] += info["held_age_mean"][live]
+                arr[live] = info[key][live].sum(axis=1)
+            age_sum[live] += info["held_age_mean"][live].mean(axis=1)
         steps[live] += 1
         diverged |= live & np.asarray(info["diverged"])[:, 0]
         done |= term[:, 0] | trunc[:, 0]
