@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks._util import atomic_write_json, atomic_write_text, machine_info
+from benchmarks._util import atomic_write_json, atomic_write_text, clean_json, machine_info
 
 __all__ = ["least_squares_slope", "main", "measure", "render_markdown", "rss_bytes"]
 
@@ -434,18 +434,6 @@ def render_markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _clean(obj):
-    """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
 
 # ------------------------------------------------------------------------------------------
 # command line
@@ -531,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
     code = _code_version()
     code["note"] = args.note
     argv_text = " ".join(sys.argv[1:] if argv is None else argv)
-    report = _clean({
+    report = clean_json({
         "benchmark": "navenv memory over long runs (issue 8)",
         "command": f"python -m benchmarks.memory {argv_text}".strip(),
         "args": {"steps": args.steps, "warmup": args.warmup, "checkpoints": args.checkpoints,

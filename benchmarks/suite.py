@@ -15,10 +15,9 @@ import time
 import traceback
 from pathlib import Path
 
-import numpy as np
 
 from benchmarks import ROW_NAMES
-from benchmarks._util import atomic_write_json, atomic_write_text, machine_info
+from benchmarks._util import atomic_write_json, atomic_write_text, clean_json, machine_info
 
 __all__ = ["main", "render_markdown"]
 
@@ -47,22 +46,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"folder for latest.md, latest.json and scale.png (default {DEFAULT_OUT})")
     return p
 
-
-def _clean(obj):
-    """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def _fmt(v, unit: str = "") -> str:
@@ -175,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         machine["load_average_end"] = [round(v, 2) for v in os.getloadavg()]
     except OSError:
         machine["load_average_end"] = None
-    report = _clean({
+    report = clean_json({
         "suite": "navenv benchmarks (issue 3)", "quick": bool(args.quick), "machine": machine,
         "rows_run": [n for n in ROW_NAMES if n in results],
         "rows": {n: results[n] for n in ROW_NAMES if n in results},

@@ -12,7 +12,8 @@ import numpy as np
 
 
 def compile_all() -> float:
-    """Run the serial and the parallel integrator once; returns the seconds it took."""
+    """Run the serial and the parallel integrator and an environment step once; returns the
+    seconds it took."""
     import navenv
     from navenv import triggers
     from navenv.simulator import advance, initial_state, set_trigger
@@ -25,6 +26,10 @@ def compile_all() -> float:
     st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
     set_trigger(st, trig, 4)
     advance(net, st, 2, 1e-3, trig, threads=2)  # parallel over copies
+    for channel in (None, "delay:0.01"):  # the environment's compiled step, and a channel
+        env = navenv.parallel_env(max_cycles=2, channel=channel)
+        env.reset(seed=0)
+        env.step({a: 0.0 for a in env.agents})
     return time.perf_counter() - start
 
 

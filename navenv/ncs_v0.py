@@ -391,6 +391,11 @@ def _action_value(agent: str, v) -> float:
         return float(v)
     if t is np.ndarray and v.dtype.kind in "biuf" and v.size == 1:
         return float(v.item())
+    return _general_action_value(agent, v)
+
+
+def _general_action_value(agent: str, v) -> float:
+    """``_action_value`` for any input, without the shortcuts (the one that rejects)."""
     try:
         arr = np.asarray(v)
     except Exception as exc:  # any failure to convert is the user's input

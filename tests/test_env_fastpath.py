@@ -184,20 +184,7 @@ def test_returned_arrays_and_dicts_are_new_each_step(mode):
     assert len({id(d) for d in infos.values()}) == len(infos)
 
 
-def general_action_value(agent, v) -> float:
-    """The dict view's conversion of one action, without its shortcuts for common types."""
-    try:
-        arr = np.asarray(v)
-    except Exception as exc:
-        raise ActionError(f"actions[{agent!r}]: expected a number, got {v!r}") from exc
-    numeric = np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_
-    if arr.dtype == object or not numeric or np.issubdtype(arr.dtype, np.complexfloating):
-        raise ActionError(f"actions[{agent!r}]: expected a real number, got {v!r}")
-    if arr.size != 1:
-        raise ActionError(
-            f"actions[{agent!r}]: expected a single value, got {v!r} of shape {arr.shape}"
-        )
-    return float(arr.reshape(()))
+general_action_value = ncs_v0._general_action_value
 
 
 ACTION_VALUES = [

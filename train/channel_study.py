@@ -93,7 +93,7 @@ def format_table(results: dict) -> str:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--timesteps", type=int, default=600_000, help="PPO agent-steps per policy")
+    ap.add_argument("--timesteps", type=int, default=1_000_000, help="PPO agent-steps per policy")
     ap.add_argument("--episodes", type=int, default=50, help="held-out episodes per point")
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--out", default="results/channels", help="output folder (overwritten)")
