@@ -372,7 +372,7 @@ def delay_tolerance(eps, eps_low, rate) -> float:
     return math.inf if rate == 0 else float(np.min(eps - eps_low)) / rate
 
 
-def check_delay_tolerance(channel: Channel | None, trigger, rate) -> float:
+def check_delay_tolerance(channel: Channel | None, trigger, rate, *, stacklevel: int = 2) -> float:
     """The tolerated delay of ``trigger`` (an ``Event`` with ``eps_low``) at navigator rate
     ``rate``; warns (:class:`DelayToleranceWarning`) when ``channel.max_delay`` exceeds it."""
     eps_low = getattr(trigger, "eps_low", None)
@@ -387,7 +387,7 @@ def check_delay_tolerance(channel: Channel | None, trigger, rate) -> float:
             f"{tol:.4g} s that {trigger!r} tolerates at navigator rate {rate:.4g}/s; lower "
             "eps_low or the delay bound",
             DelayToleranceWarning,
-            stacklevel=2,
+            stacklevel=stacklevel,
         )
     return tol
 

@@ -13,7 +13,14 @@ import numpy as np
 
 from navenv import _build
 from navenv import _kernel as K
-from navenv.channels import Channel, links, make_channel
+from navenv.channels import (
+    Channel,
+    check_delay_tolerance,
+    delay_tolerance,
+    links,
+    make_channel,
+    navigator_rate,
+)
 from navenv.dynamics import local_layout
 from navenv._checks import integer_ratio, number
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
@@ -291,7 +298,13 @@ class Trajectory:
         if c is None:
             return {}
         age_mean, age_max = self.held_age()
+        out = {}
+        if getattr(self.trigger, "eps_low", None) is not None and self.t.size > 1:
+            # The delay the trigger tolerates at the navigator rate of this run.
+            rate = navigator_rate(self.navigator.y, self.dt)
+            out["delay_tolerance"] = delay_tolerance(self.trigger.eps, self.trigger.eps_low, rate)
         return {
+            **out,
             "packets_sent": int(c["count"].sum()),
             "packets_delivered": int(c["delivered"].sum()),
             "packets_lost": int(c["lost"].sum()),
@@ -397,9 +410,13 @@ def simulate(
         RK4 substep (default 1e-3).
     channel : Channel, str or None
         Delay and loss per directed link (``navenv.channels``, or a name such as
-        ``"delay:0.05+bernoulli:0.1"``); None: every broadcast arrives at once.
+        ``"delay:0.05+bernoulli:0.1"``); None: every broadcast arrives at once. With the
+        delay-tolerant ``Event(eps, eps_low=...)`` a :class:`~navenv.channels.DelayToleranceWarning`
+        reports a delay bound beyond what the trigger tolerates at the run's navigator rate
+        (``metrics()["delay_tolerance"]``).
     seed : int, optional
-        Draws the uncertainty's parameters when it is a family (``Uniform`` parameters).
+        Draws the uncertainty's parameters when it is a family (``Uniform`` parameters) and
+        the channel's draws (from a separate stream).
     xmax : float
         Divergence bound: the run stops with ``metrics()["diverged"]`` when a state leaves
         ``|x| <= xmax`` or becomes non-finite; no NaN is returned.
@@ -444,6 +461,11 @@ def simulate(
     sends = sends[np.lexsort((sends[:, 1], sends[:, 0]))]
     broadcasts = [(float(t), int(i)) for t, i in sends[:, :2]]
     deliveries = _deliveries(network, ev[ev[:, 3] >= 0])
+    if (channel is not None and getattr(trigger, "eps_low", None) is not None and T > 1
+            and channel.max_delay > 0):
+        # Reported after the run: the tolerance needs the navigator's rate, measured here.
+        check_delay_tolerance(channel, trigger, navigator_rate(
+            np.einsum("imn,tin->tim", C, rec[:, :, lay["x_s"]]), dt), stacklevel=3)
     dob = {key: np.ascontiguousarray(rec[:, :, lay[key]]) for key in ("xhat", "zeta", "eta")}
     return Trajectory(
         t=np.arange(T) * dt, ideal=layer("x_id"), navigator=layer("x_s"), real=layer("x"), dob=dob,

@@ -8,6 +8,8 @@ within the tolerance and breaks it beyond, and the decoupling invariant survives
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -158,7 +160,9 @@ def test_overflowing_buffers_drop_and_count(x0_paper):
 
 
 def _max_receiver_gap(D, x0):
-    traj = navenv.simulate(NET, T.Event(0.4, eps_low=0.2), x0, 10.0, channel=C.Delay(D))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", C.DelayToleranceWarning)  # beyond: expected, asserted
+        traj = navenv.simulate(NET, T.Event(0.4, eps_low=0.2), x0, 10.0, channel=C.Delay(D))
     return traj, traj.receiver_gap()[traj.t > 0].max()
 
 
@@ -181,6 +185,10 @@ def test_delay_tolerant_trigger_keeps_the_gap_within_the_tolerance_and_not_beyon
     assert traj.receiver_gap().max() > 0.4
     with pytest.warns(C.DelayToleranceWarning, match="exceed"):
         C.check_delay_tolerance(C.Delay(3.0 * tol), trig, rate)
+    # simulate reports it too, at the rate of its own run.
+    with pytest.warns(C.DelayToleranceWarning, match="exceed"):
+        late = navenv.simulate(NET, trig, x0_paper, 10.0, channel=C.Delay(3.0 * tol))
+    assert late.metrics()["delay_tolerance"] < 3.0 * tol
 
 
 @pytest.mark.parametrize("channel", ["delay:0.05", "uniform_delay:0,0.2+bernoulli:0.2",

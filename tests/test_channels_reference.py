@@ -143,6 +143,9 @@ CASES = [
 
 @pytest.mark.parametrize(("unc", "trigger", "ref_trigger", "delay"), CASES,
                          ids=[f"{c[0]}-{c[1]!r}-D{c[3]}".replace(" ", "") for c in CASES])
+# D = 0.05 exceeds the 0.036 s Event(0.4, eps_low=0.2) tolerates here: warned, and fine for this
+# comparison of trajectories.
+@pytest.mark.filterwarnings("ignore::navenv.channels.DelayToleranceWarning")
 def test_constant_delay_matches_reference(unc, trigger, ref_trigger, delay, x0_paper):
     ref = _reference(tuple(x0_paper), unc, ref_trigger, delay)
     traj, _ = _check_case(paper(unc), trigger, x0_paper, ref, C.Delay(delay),
