@@ -732,6 +732,61 @@ def _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt):
 
 
 @jit()
+def _lower_bound(arr, v):
+    # First index q with arr[q] >= v (arr sorted ascending).
+    lo = 0
+    hi = arr.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if arr[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@jit()
+def _navigator_step(i, b, s, X, Xn, H, net, dims, Kn):
+    """Xn[navigator rows of agent i, b] = one RK4 step of size s of agent i's navigator alone.
+
+    The navigator's derivative (x_s, z_s) depends only on its own states and the held
+    broadcasts (``cvec``), and ``navenv.dynamics`` puts no other term on its rows, so this is
+    ``rk4`` restricted to those rows: the same operations in the same order, the same numbers.
+    The event locator uses it to find an agent's crossing without integrating the whole copy.
+    """
+    M_row, M_col, M_val = net[0], net[1], net[2]
+    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
+    o_cv = held_offsets(N, m, d)[3]
+    r0 = i * d + local_offsets(n, m, p)[2]
+    w = n + p
+    q0 = _lower_bound(M_row, r0)
+    q1 = _lower_bound(M_row, r0 + w)
+    for r in range(w):
+        Kn[4, r] = X[r0 + r, b]
+    for st in range(4):
+        for r in range(w):
+            Kn[st, r] = H[o_cv + r0 + r, b]
+        for q in range(q0, q1):
+            Kn[st, M_row[q] - r0] += M_val[q] * Kn[4, M_col[q] - r0]
+        if st < 3:
+            c = 0.5 * s if st < 2 else s
+            for r in range(w):
+                Kn[4, r] = X[r0 + r, b] + c * Kn[st, r]
+    h6 = s / 6.0
+    for r in range(w):
+        Xn[r0 + r, b] = X[r0 + r, b] + h6 * (Kn[0, r] + 2.0 * Kn[1, r] + 2.0 * Kn[2, r] + Kn[3, r])
+
+
+@jit()
+def _candidates_max(PHI, b, cand, nc):
+    g = PHI[cand[0], b]
+    for j in range(1, nc):
+        if PHI[cand[j], b] > g:
+            g = PHI[cand[j], b]
+    return g
+
+
+@jit()
 def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
                      terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count, xmax, ok, chan, CF,
                      CI, callback):
@@ -744,6 +799,8 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     N = dims[0]
     channel = CF.shape[0] > 0
     o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
+    cand = np.empty(N, dtype=np.int64)
+    Kn = np.empty((5, dims[1] + dims[3]))
     t = t0
     t_end = t0 + dt
     tol = EVENT_TOL_REL * dt
@@ -775,8 +832,21 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             if t >= t_end - tol:
                 break
             continue
-        # Illinois (modified regula falsi) on g(tau) = max_i phi_i(RK4(X, tau)), g(0) < 0.
-        ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+        # Illinois (modified regula falsi) on g(tau) = max_i phi_i(RK4(X, tau)), g(0) < 0. Every
+        # trigger but the centralized one is local: only the agents whose phi >= 0 at t + h can
+        # cross, and their navigators alone decide where (integrated without the rest).
+        local = trig[0] != TRIG_CENTRAL
+        nc = 0
+        if local:
+            for i in range(N):
+                if PHI[i, b] >= 0.0:
+                    cand[nc] = i
+                    nc += 1
+            tt[b] = t
+            trigger_phi(tt, X, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G)
+            ga = _candidates_max(PHI, b, cand, nc)
+        else:
+            ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
         a = 0.0
         c = h
         side = 0
@@ -786,9 +856,18 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             s = a - ga * (c - a) / (gc - ga)
             if not (s > a and s < c):
                 s = 0.5 * (a + c)
-            tb[b] = t
-            rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
-            gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+            if local:
+                # Only the candidates' rows of Xn are meaningful here (none for a time rule).
+                if trig[0] != TRIG_PERIODIC:
+                    for j in range(nc):
+                        _navigator_step(cand[j], b, s, X, Xn, H, net, dims, Kn)
+                tt[b] = t + s
+                trigger_phi(tt, Xn, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G)
+                gs = _candidates_max(PHI, b, cand, nc)
+            else:
+                tb[b] = t
+                rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+                gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
             if gs >= 0.0:
                 c = s
                 gc = gs

@@ -432,3 +432,37 @@ def test_constant_disturbance_is_rejected_by_the_double_integrator():
     assert err.max() > 1e-2
     assert err[-1] < 1e-6
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", navenv.scenarios.scenario_names())
+def test_navigator_rows_depend_only_on_the_navigator(name):
+    # The event locator integrates a crossing agent's navigator alone (_kernel._navigator_step):
+    # its rows must read only its own navigator states (and the held broadcasts), so that this
+    # is rk4 restricted to them, number for number.
+    from navenv.dynamics import local_layout
+
+    net = navenv.scenarios.make_scenario(name)
+    pk = net.packed
+    n, m, p, d = net.n, net.m, net.p, net.local_size
+    o = local_layout(n, m, p)["x_s"].start
+    M_row, M_col, P_row = pk.net[0], pk.net[1], pk.net[3]
+    assert np.all(np.diff(M_row) >= 0)
+    rng = np.random.default_rng(1)
+    S, B = net.N * d, 2
+    X = rng.normal(size=(S, B))
+    H = rng.normal(size=(2 * net.N * m + net.N + net.N * d + net.graph.num_links * m, B))
+    full = np.empty((S, B))
+    k = _build.pure
+    scratch = k._scratch(net.N, n, m, p, B)
+    unc = np.zeros((net.packed.n_unc_params, B))
+    k.rk4(np.zeros(B), 0.003, X, full, scratch[1], scratch[2], scratch[4], H, unc, scratch[3],
+          pk.net, pk.dims, pk.terms, 0, B, net.uncertainty.make_callback(net.N, n))
+    for i in range(net.N):
+        rows = slice(i * d + o, i * d + o + n + p)
+        sel = (M_row >= rows.start) & (M_row < rows.stop)
+        assert np.all((M_col[sel] >= rows.start) & (M_col[sel] < rows.stop))
+        assert not np.any((P_row >= rows.start) & (P_row < rows.stop))
+        for b in range(B):
+            alone = np.full((S, B), np.nan)
+            k._navigator_step(i, b, 0.003, X, alone, H, pk.net, pk.dims, np.empty((5, n + p)))
+            assert np.array_equal(alone[rows, b], full[rows, b])
