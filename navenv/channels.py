@@ -65,7 +65,10 @@ __all__ = [
 
 #: Packets in flight per link and copy at most; beyond it the newest pending packet gives way
 #: to a newer one (counted as dropped).
-MAX_CAPACITY = 256
+MAX_CAPACITY = 4096
+#: Broadcasts per agent and substep the buffers are sized for (an event trigger can fire more
+#: than once in a substep; the env's reward counts up to this many too).
+SENDS_PER_SUBSTEP = 4
 
 
 class DelayToleranceWarning(UserWarning):
@@ -180,8 +183,10 @@ class Channel:
         return any(code in (K.CH_BERNOULLI, K.CH_GILBERT) for code, _ in self.parts)
 
     def capacity(self, dt: float) -> int:
-        """Packets in flight per link the integrator keeps (one broadcast per substep fits)."""
-        return int(min(MAX_CAPACITY, math.ceil(self.max_delay / dt - 1e-9) + 2))
+        """Packets in flight per link the integrator keeps: ``SENDS_PER_SUBSTEP`` broadcasts in
+        every substep of the largest delay fit."""
+        steps = math.ceil(self.max_delay / dt - 1e-9)
+        return int(min(MAX_CAPACITY, SENDS_PER_SUBSTEP * steps + 2))
 
     def tables(self, network) -> tuple[np.ndarray, np.ndarray]:
         """The kernel's component table (K, 3) and per-link parameters (R, E)."""
@@ -193,6 +198,10 @@ class Channel:
         E = network.graph.num_links
         cpar = np.array(rows, dtype=np.float64).reshape(len(rows), E)
         for code, r, _ in table:
+            if code == K.CH_EXPONENTIAL:
+                # Links a dict leaves out have mean 0: no delay (mean 1 on an empty range).
+                none = cpar[r] <= 0
+                cpar[r, none], cpar[r + 1, none] = 1.0, 0.0
             if code == K.CH_UNIFORM and np.any(cpar[r] > cpar[r + 1]):
                 e = int(np.argmax(cpar[r] > cpar[r + 1]))
                 raise InvalidArgumentError(

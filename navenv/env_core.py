@@ -339,7 +339,7 @@ class NCSCore:
         self._f_lin = float(np.abs(alg.Fy).sum(axis=2).max(initial=0.0)
                             + np.abs(alg.Fn).sum(axis=2).max(initial=0.0) * deg)
         self._f_const = float(np.abs(alg.f0).max(initial=0.0))
-        self._rngs = [np.random.default_rng() for _ in range(self.B)]
+        self.seed(None)
         self.state = None
         self._seeded = False
         lo, hi = self.obs_bounds()
@@ -416,11 +416,15 @@ class NCSCore:
     def seed(self, seed: int | None) -> None:
         """Copy ``b`` draws from ``default_rng(seed + b)`` (so copy 0 equals a single env)."""
         if seed is None:
-            self._rngs = [np.random.default_rng() for _ in range(self.B)]
+            seqs = [np.random.SeedSequence() for _ in range(self.B)]
         else:
             if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
                 raise ArgumentTypeError(f"seed: expected a non-negative int or None, got {seed!r}")
-            self._rngs = [np.random.default_rng(int(seed) + b) for b in range(self.B)]
+            seqs = [np.random.SeedSequence(int(seed) + b) for b in range(self.B)]
+        self._rngs = [np.random.default_rng(q) for q in seqs]
+        # The channel draws from a stream of its own, so that a channel without randomness
+        # (Ideal, Delay(0)) leaves every episode of the copy exactly as without a channel.
+        self._channel_rngs = [np.random.default_rng(q.spawn(1)[0]) for q in seqs]
         self._seeded = True
 
     def _draw_x0(self, b: int) -> np.ndarray:
@@ -477,7 +481,7 @@ class NCSCore:
         fresh = initial_state(net, x0s, unc, self._trig_rows)
         channel = self.cfg.channel
         # Drawn after the uncertainty (without a channel the streams are as before).
-        seeds = [self._rngs[b].integers(2**32) for b in idx] if channel is not None else []
+        seeds = [self._channel_rngs[b].integers(2**32) for b in idx] if channel is not None else []
         if self.state is None or len(idx) == self.B:
             attach_channel(fresh, net, channel, self.cfg.substep, np.array(seeds))
             self.state = fresh

@@ -19,7 +19,7 @@ from navenv import channels as C
 from navenv import triggers as T
 from navenv.errors import InvalidArgumentError, ShapeError, UnknownNameError
 from navenv.scenarios import paper
-from navenv.simulator import advance, attach_channel, initial_state, set_trigger
+from navenv.simulator import advance, attach_channel, channel_rows, initial_state, set_trigger
 
 NET = paper()
 
@@ -150,13 +150,32 @@ def test_loss_bursts_are_longer_under_gilbert_elliott(x0_paper):
 
 
 def test_overflowing_buffers_drop_and_count(x0_paper):
-    # Broadcasts every substep with a 0.5 s delay need 500 slots; the buffer holds 256.
-    traj = navenv.simulate(NET, T.sampled(T.Event(1e-9), 1e-3), x0_paper, 1.0,
-                           channel=C.Delay(0.5))
+    # Broadcasts every substep with a 5 s delay need 5000 slots; the buffer holds 4096.
+    traj = navenv.simulate(NET, T.sampled(T.Event(1e-9), 1e-3), x0_paper, 6.0,
+                           channel=C.Delay(5.0))
     m = traj.metrics()
     assert m["packets_dropped"] > 0
     assert m["packets_sent"] == m["packets_delivered"] + m["packets_dropped"] + m[
         "packets_in_flight"]
+
+
+def test_a_constant_delay_never_drops_even_with_several_sends_per_substep():
+    # eps_min = 0.01 fires the event trigger more than once in some substeps.
+    core = navenv.ncs_v0.batched_env(num_envs=4, channel="delay:0.05")
+    core.reset(seed=0)
+    for _ in range(150):
+        *_, info = core.step(np.full((4, 4), -1.0))
+    st = core.state
+    rows = channel_rows(st, NET)
+    assert st.CI[rows.ints("dropped")].sum() == 0
+    assert info["packets_sent"].sum() > 6000
+
+
+def test_an_exponential_delay_on_some_links_only(x0_paper):
+    ch = C.ExponentialDelay({(1, 0): 0.05}, 0.2)
+    traj = navenv.simulate(NET, T.Periodic(0.5), x0_paper, 3.0, channel=ch, seed=0)
+    delayed = {(s, r) for t_arr, s, r, t_send, _ in traj.deliveries if t_arr > t_send}
+    assert delayed == {(1, 0)}
 
 
 def _max_receiver_gap(D, x0):

@@ -40,6 +40,25 @@ def test_ideal_channel_env_equals_the_channel_free_env():
             assert q[2][agent]["packets_lost"] == 0
 
 
+@pytest.mark.parametrize("mode", ["threshold", "broadcast"])
+def test_ideal_like_channels_leave_every_episode_unchanged(mode):
+    # Across auto-resets too: the channel's draws come from a stream of their own.
+    runs = []
+    for channel in (None, "ideal", "delay:0"):
+        core = batched_env(num_envs=3, max_cycles=20, threads=2, channel=channel,
+                           action_mode=mode)
+        obs, _ = core.reset(seed=4)
+        out = [obs]
+        act = np.full((3, 4), 0.0 if mode == "broadcast" else 0.3)
+        for k in range(45):
+            if mode == "broadcast":
+                act = np.full((3, 4), float(k % 3 == 0))
+            obs, rew, *_ = core.step(act)
+            out.append((obs, rew))
+        runs.append(out)
+    assert _equal(runs[0], runs[1]) and _equal(runs[0], runs[2])
+
+
 def test_random_channel_episodes_are_seeded_and_differ_across_seeds():
     a = _run(parallel_env(channel=CHANNEL), 5)
     b = _run(parallel_env(channel=CHANNEL), 5)

@@ -418,7 +418,7 @@ def core_snapshot(core) -> dict:
     the counters and accumulators (its configuration is fixed)."""
     out = {}
     for k, v in vars(core).items():
-        if k == "_rngs":
+        if k in ("_rngs", "_channel_rngs"):
             out[k] = [g.bit_generator.state for g in v]
         elif k == "state":
             out[k] = dict(vars(v))
