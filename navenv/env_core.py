@@ -480,7 +480,7 @@ class NCSCore:
         unc = np.stack([net.sample_uncertainty(self._rngs[b]) for b in idx])
         fresh = initial_state(net, x0s, unc, self._trig_rows)
         channel = self.cfg.channel
-        # Drawn after the uncertainty (without a channel the streams are as before).
+        # From the copy's channel stream (see ``seed``), one seed per episode.
         seeds = [self._channel_rngs[b].integers(2**32) for b in idx] if channel is not None else []
         if self.state is None or len(idx) == self.B:
             attach_channel(fresh, net, channel, self.cfg.substep, np.array(seeds))

@@ -102,7 +102,8 @@ class NCSParallelEnv(ParallelEnv):
     -------------
     ``channel`` (a :mod:`navenv.channels` object or name such as ``"delay:0.05+bernoulli:0.2"``;
     default: every broadcast arrives at once) delays and loses packets per directed link; the
-    channel's draws come from each episode's seed, after the uncertainty's.
+    channel's draws come from a stream of its own, spawned from the seed, so a channel without
+    randomness leaves every episode as it is without a channel.
 
     Starting State
     --------------
