@@ -143,16 +143,22 @@ def navigator_input(X, H, ys, coef, ip):
 
 
 @jit()
-def _bounded(v, lo, hi):
-    """``np.clip(np.nan_to_num(v), lo, hi)``: the state is finite, but no NaN may ever reach an
-    observation."""
-    if v != v:
-        return 0.0
+def _clip(v, lo, hi):
+    """``np.clip(v, lo, hi)`` (NaN stays NaN)."""
     if v < lo:
         return lo
     if v > hi:
         return hi
     return v
+
+
+@jit()
+def _bounded(v, lo, hi):
+    """``np.clip(np.nan_to_num(v), lo, hi)``: the state is finite, but no NaN may ever reach an
+    observation."""
+    if v != v:
+        return 0.0
+    return _clip(v, lo, hi)
 
 
 @jit()
@@ -242,16 +248,6 @@ def agent_costs(bcount, acc_agent, ip, fp):
             out[0, i, b] = float(min(bcount[i, b], ip[I_BCAST_CAP]))
             out[1, i, b] = _capped(acc_agent[i, b] / fp[F_SPAN], fp[F_ERROR_CAP])
     return out
-
-
-@jit()
-def _clip(v, lo, hi):
-    """``np.clip(v, lo, hi)`` (NaN stays NaN)."""
-    if v < lo:
-        return lo
-    if v > hi:
-        return hi
-    return v
 
 
 @jit()

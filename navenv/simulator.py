@@ -461,14 +461,14 @@ def simulate(
     sends = sends[np.lexsort((sends[:, 1], sends[:, 0]))]
     broadcasts = [(float(t), int(i)) for t, i in sends[:, :2]]
     deliveries = _deliveries(network, ev[ev[:, 3] >= 0])
+    navigator = layer("x_s")
     if (channel is not None and getattr(trigger, "eps_low", None) is not None and T > 1
             and channel.max_delay > 0):
         # Reported after the run: the tolerance needs the navigator's rate, measured here.
-        check_delay_tolerance(channel, trigger, navigator_rate(
-            np.einsum("imn,tin->tim", C, rec[:, :, lay["x_s"]]), dt), stacklevel=3)
+        check_delay_tolerance(channel, trigger, navigator_rate(navigator.y, dt), stacklevel=3)
     dob = {key: np.ascontiguousarray(rec[:, :, lay[key]]) for key in ("xhat", "zeta", "eta")}
     return Trajectory(
-        t=np.arange(T) * dt, ideal=layer("x_id"), navigator=layer("x_s"), real=layer("x"), dob=dob,
+        t=np.arange(T) * dt, ideal=layer("x_id"), navigator=navigator, real=layer("x"), dob=dob,
         broadcasts=broadcasts, diverged=bool(state.status[0] == K.ST_DIVERGED), dt=dt,
         network=network, trigger=trigger, _acc=counters.acc[:, 0].copy(), channel=channel,
         deliveries=deliveries, _link_counts=_link_counts(state, network),
