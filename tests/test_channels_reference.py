@@ -201,3 +201,23 @@ def test_reference_zero_delay_reproduces_ideal_channel(x0_paper):
         assert all(d[0] == d[3] for d in zero["deliveries"])
         for key in ("ideal", "navigator", "real", "held", "held_links"):
             np.testing.assert_allclose(zero[key], ideal[key], rtol=0, atol=1e-12)
+
+
+def report() -> None:
+    """Print the largest differences of every case (the README's agreement figures):
+    ``python tests/test_channels_reference.py``."""
+    import warnings
+
+    x0 = np.random.default_rng(2024).uniform(-5, 5, 4)  # conftest's x0_paper
+    for unc, trigger, ref_trigger, delay in CASES:
+        ref = _reference(tuple(x0), unc, ref_trigger, delay)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", C.DelayToleranceWarning)
+            traj = navenv.simulate(paper(unc), trigger, x0, T_FINAL, channel=C.Delay(delay))
+        diffs = compare(traj, ref, TOL_REAL[unc])
+        cells = ", ".join(f"{k} {v:.1e}" for k, v in diffs.items())
+        print(f"{unc:9s} {trigger!r:28s} D={delay:<7g} {cells}")
+
+
+if __name__ == "__main__":
+    report()

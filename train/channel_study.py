@@ -23,6 +23,37 @@ TRAIN_CHANNEL = "delay:0.05+bernoulli:0.3"
 TRIGGERS = ("event:0.1", "event:0.4")
 
 
+def tolerance_table(factors=(0.5, 0.9, 1.5, 3.0)) -> str:
+    """The delay-tolerant trigger on the paper scenario (x0 of the tests, seed 2024): its
+    tolerance at the measured navigator rate, and the largest receiver gap under constant
+    delays of ``factors`` times it, with and without ``eps_low``."""
+    import warnings
+
+    import numpy as np
+
+    import navenv
+    from navenv import channels as C
+    from navenv import triggers as T
+
+    net = navenv.scenarios.paper()
+    x0 = np.random.default_rng(2024).uniform(-5, 5, 4)
+    trig = T.Event(0.4, eps_low=0.2)
+    nominal = navenv.simulate(net, trig, x0, 10.0)
+    rate = C.navigator_rate(nominal.navigator.y, nominal.dt)
+    tol = C.delay_tolerance(0.4, 0.2, rate)
+    lines = [f"Event(0.4, eps_low=0.2): navigator rate {rate:.3f} /s, tolerated delay {tol:.4f} s",
+             "  D (s)   max receiver gap (eps_low=0.2)   same, Event(0.4)"]
+    for f in factors:
+        gaps = []
+        for trigger in (trig, T.Event(0.4)):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", C.DelayToleranceWarning)
+                traj = navenv.simulate(net, trigger, x0, 10.0, channel=C.Delay(f * tol))
+            gaps.append(traj.receiver_gap()[traj.t > 0].max())
+        lines.append(f"  {f * tol:.4f}  {gaps[0]:.3f}{'':28s}{gaps[1]:.3f}")
+    return "\n".join(lines)
+
+
 def channel_name(delay: float, loss: float) -> str | None:
     parts = ([f"delay:{delay:g}"] if delay else []) + ([f"bernoulli:{loss:g}"] if loss else [])
     return "+".join(parts) or None
@@ -97,7 +128,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--episodes", type=int, default=50, help="held-out episodes per point")
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--out", default="results/channels", help="output folder (overwritten)")
+    ap.add_argument("--tolerance-only", action="store_true",
+                    help="only print the delay-tolerant trigger's table (seconds)")
     args = ap.parse_args(argv)
+    print(tolerance_table())
+    if args.tolerance_only:
+        return {}
 
     from agents.sb3 import SB3Policy
     from train.evaluate import EVAL_SEED
