@@ -789,7 +789,7 @@ def _candidates_max(PHI, b, cand, nc):
 @jit()
 def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
                      terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count, xmax, ok, chan, CF,
-                     CI, callback):
+                     CI, fast, fast_on, callback):
     """Advance copy b over one substep [t0, t0 + dt] in pieces: each event inside it is located
     and fired exactly, and the substep is split at each packet arrival.
 
@@ -817,7 +817,13 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             h = CF[o_tn, b] - t
         if not full:
             tb[b] = t
-            rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+            if fast_on:
+                # The generated step of this network (navenv._codegen): rk4's numbers. Called
+                # here, not through a helper, so that no array changes hands (refcounts).
+                fast(t, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
+                     terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
+            else:
+                rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
             _finite(Xn, xmax, b, 1, ok)
             if not ok[b]:
                 return False
@@ -866,7 +872,12 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                 gs = _candidates_max(PHI, b, cand, nc)
             else:
                 tb[b] = t
-                rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+                if fast_on:
+                    fast(t, s, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
+                         terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes,
+                         net[11].ctypes)
+                else:
+                    rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
                 gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
             if gs >= 0.0:
                 c = s
@@ -882,7 +893,11 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                 side = -1
         # Step exactly to the event instant t + c and fire every agent whose phi >= 0 there.
         tb[b] = t
-        rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+        if fast_on:
+            fast(t, c, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
+                 terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
+        else:
+            rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
         _finite(Xn, xmax, b, 1, ok)
         if not ok[b]:
             return False
@@ -904,7 +919,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
 @jit()
 def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                   lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn, K,
-                  Xs, W, ts, tb, callback):
+                  Xs, W, ts, tb, fast, fast_on, callback):
     """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``)."""
     N = dims[0]
     S = X.shape[0]
@@ -947,7 +962,11 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     for k in range(nsub):
         for b in range(b0, b0 + nb):
             tb[b] = kstep[b] * dt
-        rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
+        if fast_on:
+            fast(tb[b0], dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
+                 terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
+        else:
+            rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
         _finite(Xn, xmax, b0, nb, ok)
         for b in range(b0, b0 + nb):
             fired[b] = 0
@@ -978,7 +997,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
                 good = _locate_and_step(b, tb[b], dt, fired[b] == 1, continuous, X, Xn, K, Xs,
                                         ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
                                         tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
-                                        callback)
+                                        fast, fast_on, callback)
             elif good and channel and CF[o_tn, b] <= tb[b] + dt + ttol:
                 deliver_due(b, tb[b] + dt + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
             if not good:
@@ -1026,7 +1045,7 @@ def _scratch(N, n, m, p, B):
 
 @jit()
 def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
-            bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, callback):
+            bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast, fast_on, callback):
     """Advance every copy by nsub substeps of dt, firing the trigger's events exactly.
 
     ``force[i, b]`` makes agent i of copy b broadcast at the start. ``bcount`` (N, B) counts
@@ -1047,16 +1066,17 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
         # aliasing checks), which otherwise dominate a single copy's cost.
         advance_chunk(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                       lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
-                      K, Xs, W, ts, tb, callback)
+                      K, Xs, W, ts, tb, fast, fast_on, callback)
     else:
         advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                       lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
-                      K, Xs, W, ts, tb, callback)
+                      K, Xs, W, ts, tb, fast, 0, callback)
 
 
 @jit(parallel=True)
 def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI):
+                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast,
+                     fast_on):
     """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
 
     Each thread works on contiguous copies of its columns (starting at column 0, which keeps
@@ -1085,7 +1105,7 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
             else:
                 rc = np.zeros((0, X.shape[0], b1 - b0))
             advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
-                    ac, aac, rc, ev, ev_count, chan, cfc, cic, None)
+                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast, 0, None)
             X[:, b0:b1] = Xc
             H[:, b0:b1] = Hc
             kstep[b0:b1] = kc

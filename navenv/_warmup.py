@@ -15,11 +15,12 @@ def compile_all() -> float:
     """Run the serial and the parallel integrator and an environment step once; returns the
     seconds it took."""
     import navenv
-    from navenv import triggers
+    from navenv import _codegen, triggers
     from navenv.simulator import advance, initial_state, set_trigger
 
     start = time.perf_counter()
     net = navenv.scenarios.paper()
+    _codegen.step_function(net, force=True)  # the env's and simulate's single-copy step
     navenv.simulate(net, triggers.Event(0.4), np.zeros(4), 0.01)  # serial, single copy
     trig = triggers.Event(0.4)
     unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navenv import _build
+from navenv import _build, _codegen
 from navenv import _kernel as K
 from navenv.channels import (
     Channel,
@@ -192,6 +192,10 @@ def advance(
     # The trigger's parameters are the first rows of Q.
     trig = np.array([trigger.kind, 0, trigger.sample_every(dt), 0], dtype=np.int64)
     cb = network.uncertainty.make_callback(network.N, network.n)
+    fast = None
+    if B == 1 and cb is None and all(a.flags.c_contiguous for a in (state.X, state.H, state.Q)):
+        fast = _codegen.step_function(network, nsub)
+    fast_args = (_codegen.no_step(), 0) if fast is None else (fast, 1)
     S = state.X.shape[0]
     rec = np.zeros((nsub + 1 if record else 0, S, B))
     cap = events_capacity
@@ -206,7 +210,7 @@ def advance(
         args = (
             nsub, dt, state.X, state.H, state.Q, state.kstep, state.status, force, pk.net,
             pk.dims, state.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
-            counters.acc_agent, rec, ev, ev_count, *state.channel_args(),
+            counters.acc_agent, rec, ev, ev_count, *state.channel_args(), *fast_args,
         )  # fmt: skip
         if cb is not None:
             _build.pure.advance(*args, cb)

@@ -1,0 +1,153 @@
+"""The generated single-copy step (navenv._codegen) computes exactly what the generic kernel does.
+
+Every case runs ``simulate`` twice, with the fast path forced on and off
+(``NAVENV_SPECIALISE``), and requires the same trajectories, broadcasts and deliveries bit for
+bit: the located event instants and the channel's arrivals go through the generated step too.
+A mutation test shows that a generated step one ulp away in one coefficient is caught.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import navenv
+from navenv import _codegen
+from navenv import triggers as T
+from navenv import uncertainty as U
+from navenv.algorithms import Consensus, LinearAlgorithm
+from navenv.graph import Graph
+from navenv.model import AgentModel
+
+GRAPH = Graph.from_edges([(0, 1), (1, 2), (2, 3), (3, 0)], 4, weights=[0.5, 1.5, 2.0, 1.0])
+
+
+def _general_network() -> navenv.Network:
+    # n = 3, m = 2, p = 2, a weighted graph and three kinds of uncertainty term.
+    rng = np.random.default_rng(1)
+    n, m, N = 3, 2, 4
+    alg = LinearAlgorithm(
+        p=2, Fn=rng.normal(size=(N, n, m)), f0=rng.normal(size=(N, n)),
+        Hy=rng.normal(size=(m, m)), Ho=rng.normal(size=(m, m)), Hn=rng.normal(size=(m, m)),
+        Hz=rng.normal(size=(m, 2)), h0=rng.normal(size=m), Gz=-np.eye(2),
+        Gy=rng.normal(size=(2, m)), Go=rng.normal(size=(2, m)), Gn=rng.normal(size=(2, m)),
+        g0=rng.normal(size=2),
+    )  # fmt: skip
+    unc = U.Sinusoid(0.3, 2.0, 0.1) + U.Linear(0.05) + U.Coupling(0.1, "tanh", relative=True)
+    return navenv.Network(models=AgentModel.random(3, 2, seed=0), graph=GRAPH, algorithm=alg,
+                          uncertainty=unc, omega=[10.0, 20.0, 30.0, 40.0], name="general")
+
+
+def _run(monkeypatch, mode: str, net, trigger, x0, t_final, channel=None):
+    monkeypatch.setenv("NAVENV_SPECIALISE", mode)
+    return navenv.simulate(net, trigger, x0, t_final, channel=channel, seed=3)
+
+
+def _same(a, b) -> None:
+    for layer in ("ideal", "navigator", "real"):
+        np.testing.assert_array_equal(getattr(a, layer).x, getattr(b, layer).x, err_msg=layer)
+    for key in a.dob:
+        np.testing.assert_array_equal(a.dob[key], b.dob[key], err_msg=key)
+    assert a.broadcasts == b.broadcasts
+    assert len(a.deliveries) == len(b.deliveries)
+    for da, db in zip(a.deliveries, b.deliveries, strict=True):
+        assert da[:4] == db[:4]
+        np.testing.assert_array_equal(da[4], db[4])
+
+
+PAPER_CASES = [
+    ("quadratic", T.Event(0.4), None),
+    ("paper_I", T.Event(0.2), None),
+    ("paper_II", T.Periodic(0.5), None),
+    ("zero", T.Centralized(0.2), None),
+    ("quadratic", T.Event(0.4, eps_low=0.2), "delay:0.03+bernoulli:0.2"),
+    ("quadratic", T.Never(), None),
+]
+
+
+@pytest.mark.parametrize(("unc", "trigger", "channel"), PAPER_CASES)
+def test_generated_step_is_bit_identical_on_the_paper_scenario(monkeypatch, x0_paper, unc,
+                                                               trigger, channel):
+    net = navenv.scenarios.paper(unc)
+    assert _codegen.step_function(net, force=True) is not None
+    fast = _run(monkeypatch, "1", net, trigger, x0_paper, 3.0, channel)
+    slow = _run(monkeypatch, "0", net, trigger, x0_paper, 3.0, channel)
+    assert len(fast.broadcasts) > 4 or isinstance(trigger, T.Never)
+    _same(fast, slow)
+
+
+def test_generated_step_is_bit_identical_on_a_general_network(monkeypatch):
+    net = _general_network()
+    x0 = np.random.default_rng(5).normal(size=(4, 3))
+    fast = _run(monkeypatch, "1", net, T.Event(0.05), x0, 1.0)
+    slow = _run(monkeypatch, "0", net, T.Event(0.05), x0, 1.0)
+    assert len(fast.broadcasts) > 8
+    _same(fast, slow)
+
+
+def test_env_single_copy_is_unchanged_by_the_generated_step(monkeypatch):
+    def episode(mode):
+        monkeypatch.setenv("NAVENV_SPECIALISE", mode)
+        env = navenv.parallel_env(max_cycles=40)
+        obs, _ = env.reset(seed=11)
+        out = [obs]
+        rng = np.random.default_rng(0)
+        while env.agents:
+            act = {a: rng.uniform(-1, 1, size=1).astype(np.float32) for a in env.agents}
+            obs, rew, *_ = env.step(act)
+            out.append((obs, rew))
+        return out
+
+    _codegen.step_function(navenv.scenarios.paper(), force=True)
+    fast, slow = episode("1"), episode("0")
+    assert repr(fast) == repr(slow)
+
+
+def test_a_one_ulp_change_in_the_generated_step_is_detected(monkeypatch, x0_paper):
+    # The bit-equality tests above can fail: nudge one coefficient of the generated source.
+    net = navenv.scenarios.paper("quadratic")
+    original = _codegen._lit
+
+    def nudged(v):
+        v = float(v)
+        return repr(np.nextafter(v, np.inf)) if v == 30.0 else original(v)
+
+    monkeypatch.setattr(_codegen, "_lit", nudged)
+    mutated = navenv.scenarios.paper("quadratic")  # a fresh object: its own generated source
+    assert _codegen.step_function(mutated, force=True) is not None
+    monkeypatch.setattr(_codegen, "_lit", original)
+    a = _run(monkeypatch, "1", mutated, T.Event(0.4), x0_paper, 1.0)
+    b = _run(monkeypatch, "0", net, T.Event(0.4), x0_paper, 1.0)
+    assert not np.array_equal(a.real.x, b.real.x)
+
+
+def test_fast_path_is_off_for_large_networks_and_on_request(monkeypatch):
+    big = navenv.scenarios.consensus(_codegen.MAX_ROWS // 6 + 1)
+    assert _codegen.step_function(big, force=True) is None
+    monkeypatch.setenv("NAVENV_SPECIALISE", "0")
+    assert _codegen.step_function(navenv.scenarios.paper(), force=True) is None
+
+
+def test_compiling_waits_until_it_pays(monkeypatch, tmp_path):
+    monkeypatch.setenv("NAVENV_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(_codegen, "_loaded", {})
+    monkeypatch.setattr(_codegen, "_usage", {})
+    net = navenv.scenarios.paper(U.Bias(0.125))
+    assert _codegen.step_function(net, 10) is None
+    assert not list(tmp_path.rglob("step_*.py"))
+    fn = _codegen.step_function(net, _codegen.AMORTISE_SUBSTEPS)
+    assert fn is not None
+    assert _codegen.step_function(net, 0) is fn
+    # A new process finds the compiled step on disk and takes it at once.
+    code = (
+        "import navenv; from navenv import _codegen, uncertainty as U; "
+        "net = navenv.scenarios.paper(U.Bias(0.125)); "
+        "print(_codegen.step_function(net, 0) is not None)"
+    )
+    env = {"NAVENV_CACHE_DIR": str(tmp_path), "PATH": ""}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=300, check=True)  # fmt: skip
+    assert out.stdout.strip() == "True"
