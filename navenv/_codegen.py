@@ -26,11 +26,9 @@ import sys
 import tempfile
 import threading
 
-from numba import cfunc, types
-
 from navenv import _kernel
 
-__all__ = ["MAX_ROWS", "generate", "no_step", "signature", "step_function"]
+__all__ = ["MAX_ROWS", "generate", "signature", "step_function"]
 
 # Above this many state rows the generated code grows past what numba compiles quickly, and
 # the generic kernel's loops are no longer the bottleneck (its per-row work dominates).
@@ -42,15 +40,6 @@ AMORTISE_SUBSTEPS = 100_000
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}
 _usage: dict[str, int] = {}
-
-_F = types.CPointer(types.float64)
-_I = types.CPointer(types.int64)
-# step(t0, h, X, Xout, H, Q, q_rows, W, terms, dims, indptr, src, w): Xout = one RK4 step of
-# size h of one copy from X at t0 and the kernel's Q, uncertainty table and graph arrays (the
-# step uses Q and the first row of the table; W: scratch [y (N m) | Delta (N n) | t]).
-_SIGNATURE = types.void(types.float64, types.float64, _F, _F, _F, _F, types.int64, _F, _I, _I,
-                        _I, _I, _F)
-
 
 def _lit(v) -> str:
     return repr(float(v))
@@ -164,8 +153,8 @@ def generate(network) -> str:
 
 
 def signature():
-    """The numba signature of every generated step (and of ``no_step``)."""
-    return _SIGNATURE
+    """The numba signature of every generated step (``_kernel.STEP_SIGNATURE``)."""
+    return _kernel.STEP_SIGNATURE
 
 
 def _cache_dir() -> pathlib.Path:
@@ -211,13 +200,18 @@ def step_function(network, substeps: int = 0, *, force: bool = False):
     loaded at once. ``NAVENV_SPECIALISE=0`` turns the fast path off, ``=1`` compiles at once.
     """
     mode = os.environ.get("NAVENV_SPECIALISE", "auto")
-    if mode == "0" or network.N * network.local_size > MAX_ROWS:
+    if mode == "0":
         return None
+    # The key is content (the source's hash), so it may travel with a pickled network; the
+    # compiled function (an address in this process) stays in this module.
     memo = network.__dict__.get("_navenv_step_key")
     if memo is None:
-        memo = _key(network)
+        small = network.N * network.local_size <= MAX_ROWS
+        memo = _key(network) if small else (None, None)
         object.__setattr__(network, "_navenv_step_key", memo)
     key, source = memo
+    if key is None:
+        return None
     fn = _loaded.get(key)
     if fn is not None:
         return fn
@@ -243,13 +237,3 @@ def step_function(network, substeps: int = 0, *, force: bool = False):
         path.with_suffix(".ok").touch()
         _loaded[key] = fn
         return fn
-
-
-@cfunc(_SIGNATURE, cache=True)
-def _none(t0, h, xp, xop, hp, qp, q_rows, wp, tp, dp, ip, sp, gp):  # pragma: no cover
-    return
-
-
-def no_step():
-    """A do-nothing step with the same signature: the kernel's argument when none is used."""
-    return _none

@@ -34,12 +34,40 @@ if _PURE:
 
     prange = range
 
+    def _step_at(address):  # the plain build never calls a generated step
+        return None
+
 else:
     import numba
-    from numba import prange
+    from numba import prange, types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
 
     def jit(**kw):
         return numba.njit(cache=True, **kw)
+
+    _F64P = types.CPointer(types.float64)
+    _I64P = types.CPointer(types.int64)
+    # A generated single-copy step (navenv._codegen): step(t0, h, X, Xout, H, Q, q_rows, W,
+    # terms, dims, indptr, src, w), Xout = one RK4 step of one copy.
+    STEP_SIGNATURE = types.void(types.float64, types.float64, _F64P, _F64P, _F64P, _F64P,
+                                types.int64, _F64P, _I64P, _I64P, _I64P, _I64P, _F64P)
+
+    @intrinsic
+    def _step_at(typingctx, address):
+        """The generated step at a C address, as a callable. The kernel takes the address (an
+        integer) rather than the cfunc object, whose typing costs ~40 µs of Python per call."""
+        fty = types.FunctionType(STEP_SIGNATURE)
+
+        def codegen(context, builder, sig, args):
+            fn = cgutils.create_struct_proxy(fty)(context, builder)
+            vp = context.get_value_type(types.voidptr)
+            fn.c_addr = builder.inttoptr(args[0], vp)
+            fn.py_addr = cgutils.get_null_value(vp)
+            fn.jit_addr = cgutils.get_null_value(vp)
+            return fn._getvalue()
+
+        return fty(types.int64), codegen
 
 
 # Trigger kinds (navenv.triggers maps its classes onto these).
@@ -1045,7 +1073,8 @@ def _scratch(N, n, m, p, B):
 
 @jit()
 def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
-            bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast, fast_on, callback):
+            bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on,
+            callback):
     """Advance every copy by nsub substeps of dt, firing the trigger's events exactly.
 
     ``force[i, b]`` makes agent i of copy b broadcast at the start. ``bcount`` (N, B) counts
@@ -1061,6 +1090,7 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
     N, n, m, p = dims[0], dims[1], dims[2], dims[3]
     B = X.shape[1]
     Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
+    fast = _step_at(fast_addr)
     if B == 1:
         # A literal width of 1 lets the compiler drop the inner loops over copies (and their
         # aliasing checks), which otherwise dominate a single copy's cost.
@@ -1075,8 +1105,8 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
 
 @jit(parallel=True)
 def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast,
-                     fast_on):
+                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
+                     fast_addr, fast_on):
     """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
 
     Each thread works on contiguous copies of its columns (starting at column 0, which keeps
@@ -1105,7 +1135,7 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
             else:
                 rc = np.zeros((0, X.shape[0], b1 - b0))
             advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
-                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast, 0, None)
+                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr, 0, None)
             X[:, b0:b1] = Xc
             H[:, b0:b1] = Hc
             kstep[b0:b1] = kc

@@ -47,16 +47,27 @@ class BatchState:
     chan: tuple | None = None  # the channel's kernel tables; None: the ideal channel
     CF: np.ndarray | None = None  # channel state (``_kernel.channel_offsets``), floats
     CI: np.ndarray | None = None  # and integers
+    # Arguments ``advance`` builds once and reuses (an env calls it every step): the trigger's
+    # kernel row, the empty channel, record and event arrays. Never read by the kernel as state.
+    _args: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def B(self) -> int:
         return int(self.X.shape[1])
 
+    def __getstate__(self) -> dict:
+        # The memo holds this process's function addresses: a copy or a pickle starts afresh.
+        return {**self.__dict__, "_args": {}}
+
     def channel_args(self) -> tuple:
         """``(chan, CF, CI)`` for the kernel: zero-row arrays stand for the ideal channel."""
         if self.chan is None:
-            B = self.B
-            return _NO_CHANNEL, np.zeros((0, B)), np.zeros((0, B), dtype=np.int64)
+            empty = self._args.get("channel")
+            if empty is None or empty[1].shape[1] != self.B:
+                B = self.B
+                empty = _NO_CHANNEL, np.zeros((0, B)), np.zeros((0, B), dtype=np.int64)
+                self._args["channel"] = empty
+            return empty
         return self.chan, self.CF, self.CI
 
 
@@ -184,20 +195,38 @@ def advance(
     copy of the state when it was too small).
     """
     pk = network.packed
-    N, B = network.N, state.B
+    S, B = state.X.shape
+    N = network.N
+    args_memo = state._args
     if force is None:
-        force = np.zeros((N, B), dtype=np.bool_)
+        force = args_memo.get("no_force")
+        if force is None or force.shape != (N, B):
+            force = args_memo["no_force"] = np.zeros((N, B), dtype=np.bool_)
     if counters is None:
         counters = Counters.zeros(N, B)
     # The trigger's parameters are the first rows of Q.
-    trig = np.array([trigger.kind, 0, trigger.sample_every(dt), 0], dtype=np.int64)
-    cb = network.uncertainty.make_callback(network.N, network.n)
-    fast = None
-    if B == 1 and cb is None and all(a.flags.c_contiguous for a in (state.X, state.H, state.Q)):
+    key = ("trig", trigger.kind, trigger.sample_every(dt))
+    trig = args_memo.get(key)
+    if trig is None:
+        trig = args_memo[key] = np.array([key[1], 0, key[2], 0], dtype=np.int64)
+    prep = args_memo.get(network)
+    if prep is None:
+        prep = args_memo[network] = [network.uncertainty.make_callback(N, network.n), (0, 0)]
+    cb = prep[0]
+    fast_args = prep[1]
+    if fast_args[1] == 0 and B == 1 and cb is None:
         fast = _codegen.step_function(network, nsub)
-    fast_args = (_codegen.no_step(), 0) if fast is None else (fast, 1)
-    S = state.X.shape[0]
-    rec = np.zeros((nsub + 1 if record else 0, S, B))
+        if fast is not None:
+            fast_args = prep[1] = (fast.address, 1)
+    if fast_args[1] and not (state.X.flags.c_contiguous and state.H.flags.c_contiguous
+                             and state.Q.flags.c_contiguous):
+        fast_args = (0, 0)  # the generated step reads one contiguous column
+    if record:
+        rec = np.zeros((nsub + 1, S, B))
+    else:
+        rec = state._args.get("rec")
+        if rec is None or rec.shape[1:] != (S, B):
+            rec = state._args["rec"] = np.zeros((0, S, B))
     cap = events_capacity
     while True:
         if cap:
@@ -205,8 +234,15 @@ def advance(
             snapshot = (state.X.copy(), state.H.copy(), state.kstep.copy(), state.status.copy())
             ch_snap = None if state.chan is None else (state.CF.copy(), state.CI.copy())
             c_snap = (counters.bcount.copy(), counters.acc.copy(), counters.acc_agent.copy())
-        ev = np.zeros((cap, 5 + network.m))
-        ev_count = np.zeros(1, dtype=np.int64)
+        if cap:
+            ev = np.zeros((cap, 5 + network.m))
+            ev_count = np.zeros(1, dtype=np.int64)
+        else:  # nothing is written to an empty buffer, only the count
+            ev, ev_count = state._args.get("events") or (None, None)
+            if ev is None or ev.shape[1] != 5 + network.m:
+                ev, ev_count = state._args["events"] = (np.zeros((0, 5 + network.m)),
+                                                        np.zeros(1, dtype=np.int64))
+            ev_count[0] = 0
         args = (
             nsub, dt, state.X, state.H, state.Q, state.kstep, state.status, force, pk.net,
             pk.dims, state.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,

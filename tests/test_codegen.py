@@ -18,7 +18,7 @@ import navenv
 from navenv import _codegen
 from navenv import triggers as T
 from navenv import uncertainty as U
-from navenv.algorithms import Consensus, LinearAlgorithm
+from navenv.algorithms import LinearAlgorithm
 from navenv.graph import Graph
 from navenv.model import AgentModel
 
