@@ -37,6 +37,9 @@ if _PURE:
     def _step_at(address):  # the plain build never calls a generated step
         return None
 
+    def _borrowed(a):
+        return a
+
 else:
     import numba
     from numba import prange, types
@@ -68,6 +71,23 @@ else:
             return fn._getvalue()
 
         return fty(types.int64), codegen
+
+    @intrinsic
+    def _borrowed(typingctx, arr):
+        """``arr`` without its reference count (a view whose memory the caller keeps alive).
+
+        Every array a kernel function receives or takes from a tuple is incref'd and decref'd,
+        an atomic operation each; for one copy (B = 1) those outnumber the arithmetic (about half
+        of ``trigger_phi``'s cost). ``advance``'s arguments live in the caller for the whole
+        call, so the kernel works on borrowed views of them."""
+
+        def codegen(context, builder, sig, args):
+            ary = context.make_array(sig.args[0])(context, builder, value=args[0])
+            ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+            ary.parent = cgutils.get_null_value(ary.parent.type)
+            return ary._getvalue()
+
+        return arr(arr), codegen
 
 
 # Trigger kinds (navenv.triggers maps its classes onto these).
@@ -1091,6 +1111,18 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
     B = X.shape[1]
     Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
     fast = _step_at(fast_addr)
+    X, H, Q, kstep, status, force = (_borrowed(X), _borrowed(H), _borrowed(Q), _borrowed(kstep),
+                                     _borrowed(status), _borrowed(force))
+    dims, terms, trig, bcount, acc = (_borrowed(dims), _borrowed(terms), _borrowed(trig),
+                                      _borrowed(bcount), _borrowed(acc))
+    acc_agent, rec, ev, ev_count = _borrowed(acc_agent), _borrowed(rec), _borrowed(ev), _borrowed(
+        ev_count)
+    CF, CI = _borrowed(CF), _borrowed(CI)
+    net = (_borrowed(net[0]), _borrowed(net[1]), _borrowed(net[2]), _borrowed(net[3]),
+           _borrowed(net[4]), _borrowed(net[5]), _borrowed(net[6]), _borrowed(net[7]),
+           _borrowed(net[8]), _borrowed(net[9]), _borrowed(net[10]), _borrowed(net[11]),
+           _borrowed(net[12]), _borrowed(net[13]), _borrowed(net[14]), _borrowed(net[15]),
+           _borrowed(net[16]), _borrowed(net[17]))
     if B == 1:
         # A literal width of 1 lets the compiler drop the inner loops over copies (and their
         # aliasing checks), which otherwise dominate a single copy's cost.
@@ -1103,47 +1135,74 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
                       K, Xs, W, ts, tb, fast, 0, callback)
 
 
+@jit()
+def _advance_block(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                   lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
+                   fast_addr):
+    """``advance`` for copies b0 .. b1 - 1 on contiguous copies of their columns.
+
+    The copies start at column 0 of their own arrays, which keeps the inner loops vectorised,
+    and a small block's scratch stays in cache. Copies are independent: every copy gets
+    exactly the numbers of one wide call. Recorded events get their copy index back."""
+    Xc = np.ascontiguousarray(X[:, b0:b1])
+    Hc = np.ascontiguousarray(H[:, b0:b1])
+    Qc = np.ascontiguousarray(Q[:, b0:b1])
+    kc = kstep[b0:b1].copy()
+    sc = status[b0:b1].copy()
+    fc = np.ascontiguousarray(force[:, b0:b1])
+    bc = np.ascontiguousarray(bcount[:, b0:b1])
+    ac = np.ascontiguousarray(acc[:, b0:b1])
+    aac = np.ascontiguousarray(acc_agent[:, b0:b1])
+    cfc = np.ascontiguousarray(CF[:, b0:b1])
+    cic = np.ascontiguousarray(CI[:, b0:b1])
+    if rec.shape[0] > 0:
+        rc = np.ascontiguousarray(rec[:, :, b0:b1])
+    else:
+        rc = np.zeros((0, X.shape[0], b1 - b0))
+    k0 = ev_count[0]
+    advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc, ac, aac,
+            rc, ev, ev_count, chan, cfc, cic, fast_addr, 0, None)
+    for k in range(k0, min(ev_count[0], ev.shape[0])):
+        ev[k, 2] += b0
+    X[:, b0:b1] = Xc
+    H[:, b0:b1] = Hc
+    kstep[b0:b1] = kc
+    status[b0:b1] = sc
+    bcount[:, b0:b1] = bc
+    acc[:, b0:b1] = ac
+    acc_agent[:, b0:b1] = aac
+    CF[:, b0:b1] = cfc
+    CI[:, b0:b1] = cic
+    if rec.shape[0] > 0:
+        rec[:, :, b0:b1] = rc
+
+
+@jit()
+def advance_blocked(block, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                    lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
+                    fast_addr, fast_on):
+    """``advance`` over consecutive blocks of ``block`` copies, one after the other (the same
+    numbers; faster when the copies' scratch would not fit in cache)."""
+    B = X.shape[1]
+    for b0 in range(0, B, block):
+        _advance_block(b0, min(B, b0 + block), nsub, dt, X, H, Q, kstep, status, force, net,
+                       dims, terms, trig, lapnorm, xmax, bcount, acc, acc_agent, rec, ev,
+                       ev_count, chan, CF, CI, fast_addr)
+
+
 @jit(parallel=True)
 def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
                      fast_addr, fast_on):
-    """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
-
-    Each thread works on contiguous copies of its columns (starting at column 0, which keeps
-    the inner loops vectorised) and writes them back. Copies are independent, so every copy
-    gets exactly the numbers of a serial run. Event recording is not supported here (pass
-    ``ev`` with zero rows)."""
+    """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads
+    (``_advance_block`` each). Event recording is not supported here (pass ``ev`` with zero
+    rows)."""
     B = X.shape[1]
     size = (B + nchunks - 1) // nchunks
     for c in prange(nchunks):
         b0 = c * size
         b1 = min(B, b0 + size)
         if b1 > b0:
-            Xc = np.ascontiguousarray(X[:, b0:b1])
-            Hc = np.ascontiguousarray(H[:, b0:b1])
-            Qc = np.ascontiguousarray(Q[:, b0:b1])
-            kc = kstep[b0:b1].copy()
-            sc = status[b0:b1].copy()
-            fc = np.ascontiguousarray(force[:, b0:b1])
-            bc = np.ascontiguousarray(bcount[:, b0:b1])
-            ac = np.ascontiguousarray(acc[:, b0:b1])
-            aac = np.ascontiguousarray(acc_agent[:, b0:b1])
-            cfc = np.ascontiguousarray(CF[:, b0:b1])
-            cic = np.ascontiguousarray(CI[:, b0:b1])
-            if rec.shape[0] > 0:
-                rc = np.ascontiguousarray(rec[:, :, b0:b1])
-            else:
-                rc = np.zeros((0, X.shape[0], b1 - b0))
-            advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
-                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr, 0, None)
-            X[:, b0:b1] = Xc
-            H[:, b0:b1] = Hc
-            kstep[b0:b1] = kc
-            status[b0:b1] = sc
-            bcount[:, b0:b1] = bc
-            acc[:, b0:b1] = ac
-            acc_agent[:, b0:b1] = aac
-            CF[:, b0:b1] = cfc
-            CI[:, b0:b1] = cic
-            if rec.shape[0] > 0:
-                rec[:, :, b0:b1] = rc
+            _advance_block(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms,
+                           trig, lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan,
+                           CF, CI, fast_addr)

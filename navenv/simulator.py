@@ -248,10 +248,14 @@ def advance(
             pk.dims, state.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
             counters.acc_agent, rec, ev, ev_count, *state.channel_args(), *fast_args,
         )  # fmt: skip
+        block = _block_size(state)
         if cb is not None:
             _build.pure.advance(*args, cb)
         elif threads > 1 and B > 1 and cap == 0:
-            _build.compiled.advance_parallel(min(threads, B), *args)
+            chunks = max(min(threads, B), -(-B // block))
+            _build.compiled.advance_parallel(chunks, *args)
+        elif B > block:
+            _build.compiled.advance_blocked(block, *args)
         else:
             _build.compiled.advance(*args, None)
         if cap == 0 or ev_count[0] <= cap:
@@ -262,6 +266,18 @@ def advance(
             state.CF[...], state.CI[...] = ch_snap
         counters.bcount[...], counters.acc[...], counters.acc_agent[...] = c_snap
         cap = int(ev_count[0]) + 16
+
+
+#: Bytes of per-copy working data (state, scratch) one block of copies should stay within: about
+#: half of a core's L2 cache on the machines measured (``benchmarks`` core row).
+BLOCK_BYTES = 256 * 1024
+
+
+def _block_size(state: BatchState) -> int:
+    """Copies per block for a wide batch: a multiple of 8 (SIMD width) within BLOCK_BYTES."""
+    S = state.X.shape[0]
+    per_copy = 8 * (8 * S + state.H.shape[0] + state.Q.shape[0])  # X, Xn, Xs, 4 K, W ~ S
+    return max(8, (BLOCK_BYTES // per_copy) // 8 * 8)
 
 
 @dataclass(frozen=True)
