@@ -222,7 +222,7 @@ def advance(
                              and state.Q.flags.c_contiguous):
         fast_args = (0, 0)  # the generated step reads one contiguous column
     if record:
-        rec = np.zeros((nsub + 1, S, B))
+        rec = np.empty((nsub + 1, S, B))  # the kernel writes every row, diverged copies too
     else:
         rec = state._args.get("rec")
         if rec is None or rec.shape[1:] != (S, B):
@@ -510,6 +510,8 @@ def simulate(
 
     def layer(block: str) -> Signals:
         xs = np.ascontiguousarray(rec[:, :, lay[block]])
+        if n == 1:  # one product per output: the same numbers as the sum, without einsum
+            return Signals(xs, xs * C[None, :, :, 0])
         return Signals(xs, np.einsum("imn,tin->tim", C, xs))
 
     # Broadcasts count on [0, t_final): one at the final instant would inform nothing.
