@@ -377,8 +377,7 @@ def _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G):
                 G[b] = v
 
 
-@jit()
-def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
+def _trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
     """PHI[i, b] = trigger function of agent i for copy b at time tt[b]; fires when >= 0.
 
     Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy).
@@ -448,6 +447,13 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
                 val = math.sqrt(gap2) - Q[qo, b] * math.sqrt(lap2) / lapnorm
             for i in range(N):
                 PHI[i, b] = val
+
+
+trigger_phi = jit()(_trigger_phi)
+# The same function inlined, for the check after every substep: a call passes its arguments
+# (the 18 arrays of ``net`` among them) by value, ~120 ns per call for one copy, several times
+# the check itself.
+_trigger_phi_inline = jit(inline="always")(_trigger_phi)
 
 
 @jit()
@@ -684,7 +690,7 @@ def _receiver(indptr, e, N):
     return lo
 
 
-@jit()
+@jit(inline="always")
 def _errors(X, b0, nb, dims, Cm, E):
     """Per copy: E[0, b] = max_i ||y_s - y_id||_inf, E[1, b] = max_i ||y - y_s||_inf, and the
     per-agent values in E[2 + i, b] and E[2 + N + i, b]."""
@@ -1021,7 +1027,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
         if continuous:
             for b in range(b0, b0 + nb):
                 tt[b] = tb[b] + dt
-            trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G)
+            _trigger_phi_inline(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G)
             for b in range(b0, b0 + nb):
                 if _max_phi(PHI, b, N) >= 0.0:
                     fired[b] = 1

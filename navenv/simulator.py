@@ -508,8 +508,10 @@ def simulate(
     rec = rec[:T, :, 0].reshape(T, N, lay["size"].stop)
     C = np.stack([mdl.C for mdl in network.models])
 
+    # Views of the record (each layer's columns of it), not copies: a 10 s run's record is
+    # ~2 MB and copying it was a fifth of simulate's time for the paper's scenario.
     def layer(block: str) -> Signals:
-        xs = np.ascontiguousarray(rec[:, :, lay[block]])
+        xs = rec[:, :, lay[block]]
         if n == 1:  # one product per output: the same numbers as the sum, without einsum
             return Signals(xs, xs * C[None, :, :, 0])
         return Signals(xs, np.einsum("imn,tin->tim", C, xs))
@@ -524,7 +526,7 @@ def simulate(
             and channel.max_delay > 0):
         # Reported after the run: the tolerance needs the navigator's rate, measured here.
         check_delay_tolerance(channel, trigger, navigator_rate(navigator.y, dt), stacklevel=3)
-    dob = {key: np.ascontiguousarray(rec[:, :, lay[key]]) for key in ("xhat", "zeta", "eta")}
+    dob = {key: rec[:, :, lay[key]] for key in ("xhat", "zeta", "eta")}
     return Trajectory(
         t=np.arange(T) * dt, ideal=layer("x_id"), navigator=navigator, real=layer("x"), dob=dob,
         broadcasts=broadcasts, diverged=bool(state.status[0] == K.ST_DIVERGED), dt=dt,
