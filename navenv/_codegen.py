@@ -34,12 +34,13 @@ __all__ = ["MAX_ROWS", "generate", "signature", "step_function"]
 # the generic kernel's loops are no longer the bottleneck (its per-row work dominates).
 MAX_ROWS = 192
 # A network's step is compiled once its single-copy substeps in this process reach this
-# count (≈ 1 s of compile against ≈ 1.3 µs saved per substep), or at once when it is cached.
+# count (a compile takes 3-7 s; it saves ≈ 1 µs per substep), or at once when it is on disk.
 AMORTISE_SUBSTEPS = 100_000
 
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}
 _usage: dict[str, int] = {}
+
 
 def _lit(v) -> str:
     return repr(float(v))
