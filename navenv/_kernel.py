@@ -26,6 +26,12 @@ import math
 import numpy as np
 
 _PURE = globals().get("_PURE_PYTHON", False)
+if not _PURE:
+    import numba
+
+    # NUMBA_DISABLE_JIT=1 (debugging): numba's decorators return plain functions, and the
+    # intrinsics below cannot run as Python: the compiled build is then the plain one too.
+    _PURE = bool(numba.config.DISABLE_JIT)
 
 if _PURE:
 

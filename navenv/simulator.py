@@ -49,7 +49,7 @@ class BatchState:
     CI: np.ndarray | None = None  # and integers
     # Arguments ``advance`` builds once and reuses (an env calls it every step): the trigger's
     # kernel row, the empty channel, record and event arrays. Never read by the kernel as state.
-    _args: dict = field(default_factory=dict, repr=False, compare=False)
+    _args: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def B(self) -> int:
@@ -512,7 +512,7 @@ def simulate(
     # ~2 MB and copying it was a fifth of simulate's time for the paper's scenario.
     def layer(block: str) -> Signals:
         xs = rec[:, :, lay[block]]
-        if n == 1:  # one product per output: the same numbers as the sum, without einsum
+        if n == 1:  # one product per output: einsum's numbers (up to the sign of a zero)
             return Signals(xs, xs * C[None, :, :, 0])
         return Signals(xs, np.einsum("imn,tin->tim", C, xs))
 

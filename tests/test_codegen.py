@@ -8,6 +8,7 @@ A mutation test shows that a generated step one ulp away in one coefficient is c
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -151,3 +152,32 @@ def test_compiling_waits_until_it_pays(monkeypatch, tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          timeout=300, check=True)  # fmt: skip
     assert out.stdout.strip() == "True"
+
+
+def test_a_step_that_cannot_be_built_warns_once_and_falls_back(monkeypatch, tmp_path, x0_paper):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv("NAVENV_CACHE_DIR", str(blocker))  # steps/ cannot be made under a file
+    monkeypatch.setattr(_codegen, "_cache_dirs", lambda: [blocker / "steps", blocker / "tmp"])
+    monkeypatch.setattr(_codegen, "_loaded", {})
+    monkeypatch.setattr(_codegen, "_failed", set())
+    net = navenv.scenarios.paper(U.Bias(0.25))
+    with pytest.warns(RuntimeWarning, match="generated step could not be built"):
+        assert _codegen.step_function(net, force=True) is None
+    assert _codegen.step_function(net, force=True) is None  # remembered: no second warning
+    monkeypatch.setenv("NAVENV_SPECIALISE", "1")
+    traj = navenv.simulate(net, T.Event(0.4), x0_paper, 0.5)
+    assert len(traj.broadcasts) >= 4
+
+
+def test_numba_disable_jit_runs_the_plain_build():
+    code = (
+        "import numpy as np, navenv; from navenv import triggers as T, _build; "
+        "assert _build.compiled._PURE; "
+        "tr = navenv.simulate(navenv.scenarios.paper(), T.Event(0.4), np.ones(4), 0.02); "
+        "print(len(tr.t))"
+    )
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=300, check=True)  # fmt: skip
+    assert out.stdout.strip() == "21"
