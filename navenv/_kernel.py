@@ -1147,74 +1147,47 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
                       K, Xs, W, ts, tb, fast, 0, callback)
 
 
-@jit()
-def _advance_block(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                   lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
-                   fast_addr):
-    """``advance`` for copies b0 .. b1 - 1 on contiguous copies of their columns.
-
-    The copies start at column 0 of their own arrays, which keeps the inner loops vectorised,
-    and a small block's scratch stays in cache. Copies are independent: every copy gets
-    exactly the numbers of one wide call. Recorded events get their copy index back."""
-    Xc = np.ascontiguousarray(X[:, b0:b1])
-    Hc = np.ascontiguousarray(H[:, b0:b1])
-    Qc = np.ascontiguousarray(Q[:, b0:b1])
-    kc = kstep[b0:b1].copy()
-    sc = status[b0:b1].copy()
-    fc = np.ascontiguousarray(force[:, b0:b1])
-    bc = np.ascontiguousarray(bcount[:, b0:b1])
-    ac = np.ascontiguousarray(acc[:, b0:b1])
-    aac = np.ascontiguousarray(acc_agent[:, b0:b1])
-    cfc = np.ascontiguousarray(CF[:, b0:b1])
-    cic = np.ascontiguousarray(CI[:, b0:b1])
-    if rec.shape[0] > 0:
-        rc = np.ascontiguousarray(rec[:, :, b0:b1])
-    else:
-        rc = np.zeros((0, X.shape[0], b1 - b0))
-    k0 = ev_count[0]
-    advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc, ac, aac,
-            rc, ev, ev_count, chan, cfc, cic, fast_addr, 0, None)
-    for k in range(k0, min(ev_count[0], ev.shape[0])):
-        ev[k, 2] += b0
-    X[:, b0:b1] = Xc
-    H[:, b0:b1] = Hc
-    kstep[b0:b1] = kc
-    status[b0:b1] = sc
-    bcount[:, b0:b1] = bc
-    acc[:, b0:b1] = ac
-    acc_agent[:, b0:b1] = aac
-    CF[:, b0:b1] = cfc
-    CI[:, b0:b1] = cic
-    if rec.shape[0] > 0:
-        rec[:, :, b0:b1] = rc
-
-
-@jit()
-def advance_blocked(block, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                    lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
-                    fast_addr, fast_on):
-    """``advance`` over consecutive blocks of ``block`` copies, one after the other (the same
-    numbers; faster when the copies' scratch would not fit in cache)."""
-    B = X.shape[1]
-    for b0 in range(0, B, block):
-        _advance_block(b0, min(B, b0 + block), nsub, dt, X, H, Q, kstep, status, force, net,
-                       dims, terms, trig, lapnorm, xmax, bcount, acc, acc_agent, rec, ev,
-                       ev_count, chan, CF, CI, fast_addr)
-
-
 @jit(parallel=True)
 def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
                      fast_addr, fast_on):
-    """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads
-    (``_advance_block`` each). Event recording is not supported here (pass ``ev`` with zero
-    rows)."""
+    """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
+
+    Each thread works on contiguous copies of its columns (starting at column 0, which keeps
+    the inner loops vectorised) and writes them back. Copies are independent, so every copy
+    gets exactly the numbers of a serial run. Event recording is not supported here (pass
+    ``ev`` with zero rows)."""
     B = X.shape[1]
     size = (B + nchunks - 1) // nchunks
     for c in prange(nchunks):
         b0 = c * size
         b1 = min(B, b0 + size)
         if b1 > b0:
-            _advance_block(b0, b1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms,
-                           trig, lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan,
-                           CF, CI, fast_addr)
+            Xc = np.ascontiguousarray(X[:, b0:b1])
+            Hc = np.ascontiguousarray(H[:, b0:b1])
+            Qc = np.ascontiguousarray(Q[:, b0:b1])
+            kc = kstep[b0:b1].copy()
+            sc = status[b0:b1].copy()
+            fc = np.ascontiguousarray(force[:, b0:b1])
+            bc = np.ascontiguousarray(bcount[:, b0:b1])
+            ac = np.ascontiguousarray(acc[:, b0:b1])
+            aac = np.ascontiguousarray(acc_agent[:, b0:b1])
+            cfc = np.ascontiguousarray(CF[:, b0:b1])
+            cic = np.ascontiguousarray(CI[:, b0:b1])
+            if rec.shape[0] > 0:
+                rc = np.ascontiguousarray(rec[:, :, b0:b1])
+            else:
+                rc = np.zeros((0, X.shape[0], b1 - b0))
+            advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
+                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr, 0, None)
+            X[:, b0:b1] = Xc
+            H[:, b0:b1] = Hc
+            kstep[b0:b1] = kc
+            status[b0:b1] = sc
+            bcount[:, b0:b1] = bc
+            acc[:, b0:b1] = ac
+            acc_agent[:, b0:b1] = aac
+            CF[:, b0:b1] = cfc
+            CI[:, b0:b1] = cic
+            if rec.shape[0] > 0:
+                rec[:, :, b0:b1] = rc

@@ -27,10 +27,6 @@ def compile_all() -> float:
     st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
     set_trigger(st, trig, 4)
     advance(net, st, 2, 1e-3, trig, threads=2)  # parallel over copies
-    wide = initial_state(net, np.zeros((200, 4, 1)), np.repeat(unc[:1], 200, axis=0),
-                         trig.params(4).size)
-    set_trigger(wide, trig, 4)
-    advance(net, wide, 1, 1e-3, trig)  # a wide batch, in blocks of copies
     for channel in (None, "delay:0.01"):  # the environment's compiled step, and a channel
         env = navenv.parallel_env(max_cycles=2, channel=channel)
         env.reset(seed=0)

@@ -224,9 +224,9 @@ def advance(
     if record:
         rec = np.empty((nsub + 1, S, B))  # the kernel writes every row, diverged copies too
     else:
-        rec = state._args.get("rec")
+        rec = args_memo.get("rec")
         if rec is None or rec.shape[1:] != (S, B):
-            rec = state._args["rec"] = np.zeros((0, S, B))
+            rec = args_memo["rec"] = np.zeros((0, S, B))
     cap = events_capacity
     while True:
         if cap:
@@ -234,28 +234,23 @@ def advance(
             snapshot = (state.X.copy(), state.H.copy(), state.kstep.copy(), state.status.copy())
             ch_snap = None if state.chan is None else (state.CF.copy(), state.CI.copy())
             c_snap = (counters.bcount.copy(), counters.acc.copy(), counters.acc_agent.copy())
-        if cap:
             ev = np.zeros((cap, 5 + network.m))
             ev_count = np.zeros(1, dtype=np.int64)
         else:  # nothing is written to an empty buffer, only the count
-            ev, ev_count = state._args.get("events") or (None, None)
+            ev, ev_count = args_memo.get("events") or (None, None)
             if ev is None or ev.shape[1] != 5 + network.m:
-                ev, ev_count = state._args["events"] = (np.zeros((0, 5 + network.m)),
-                                                        np.zeros(1, dtype=np.int64))
+                ev, ev_count = args_memo["events"] = (np.zeros((0, 5 + network.m)),
+                                                      np.zeros(1, dtype=np.int64))
             ev_count[0] = 0
         args = (
             nsub, dt, state.X, state.H, state.Q, state.kstep, state.status, force, pk.net,
             pk.dims, state.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
             counters.acc_agent, rec, ev, ev_count, *state.channel_args(), *fast_args,
         )  # fmt: skip
-        block = _block_size(state)
         if cb is not None:
             _build.pure.advance(*args, cb)
         elif threads > 1 and B > 1 and cap == 0:
-            chunks = max(min(threads, B), -(-B // block))
-            _build.compiled.advance_parallel(chunks, *args)
-        elif B > block:
-            _build.compiled.advance_blocked(block, *args)
+            _build.compiled.advance_parallel(min(threads, B), *args)
         else:
             _build.compiled.advance(*args, None)
         if cap == 0 or ev_count[0] <= cap:
@@ -266,18 +261,6 @@ def advance(
             state.CF[...], state.CI[...] = ch_snap
         counters.bcount[...], counters.acc[...], counters.acc_agent[...] = c_snap
         cap = int(ev_count[0]) + 16
-
-
-#: Bytes of per-copy working data (state, scratch) one block of copies should stay within: about
-#: half of a core's L2 cache on the machines measured (``benchmarks`` core row).
-BLOCK_BYTES = 256 * 1024
-
-
-def _block_size(state: BatchState) -> int:
-    """Copies per block for a wide batch: a multiple of 8 (SIMD width) within BLOCK_BYTES."""
-    S = state.X.shape[0]
-    per_copy = 8 * (8 * S + state.H.shape[0] + state.Q.shape[0])  # X, Xn, Xs, 4 K, W ~ S
-    return max(8, (BLOCK_BYTES // per_copy) // 8 * 8)
 
 
 @dataclass(frozen=True)

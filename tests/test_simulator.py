@@ -17,7 +17,7 @@ import pytest
 import reference as R
 
 import navenv
-from navenv import _build, simulator
+from navenv import _build
 from navenv import triggers as T
 from navenv.scenarios import paper
 from navenv.simulator import advance, initial_state, set_trigger
@@ -212,33 +212,6 @@ def test_batch_equals_single_bit_for_bit(trigger):
         np.testing.assert_array_equal(batch.X[:, b], single.X[:, 0])
         np.testing.assert_array_equal(batch.H[:, b], single.H[:, 0])
         np.testing.assert_array_equal(cb.acc[:, b], cs.acc[:, 0])
-
-
-@pytest.mark.parametrize("threads", [1, 2])
-def test_blocks_of_copies_equal_one_wide_call(monkeypatch, threads):
-    # A wide batch runs in blocks of copies (simulator.BLOCK_BYTES); make the blocks 8 copies
-    # and compare with one call over all 20, recorded events (and their copy index) included.
-    net = paper()
-    trigger = T.Event(0.2)
-    x0 = np.random.default_rng(8).uniform(-5, 5, (20, 4, 1))
-    unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 20)
-    runs = []
-    for block_bytes in (1 << 40, 1):
-        monkeypatch.setattr(simulator, "BLOCK_BYTES", block_bytes)
-        st = initial_state(net, x0, unc, trigger.params(net.N).size)
-        set_trigger(st, trigger, net.N)
-        cap = 0 if threads > 1 else 4096
-        c, _, ev = advance(net, st, 500, 1e-3, trigger, force=np.ones((net.N, 20), bool),
-                           events_capacity=cap, threads=threads)
-        runs.append((st, c, ev[np.lexsort((ev[:, 1], ev[:, 2], ev[:, 0]))]))
-    (wide, cw, ew), (blocked, cb, eb) = runs
-    assert simulator._block_size(wide) == 8
-    np.testing.assert_array_equal(wide.X, blocked.X)
-    np.testing.assert_array_equal(wide.H, blocked.H)
-    np.testing.assert_array_equal(cw.acc, cb.acc)
-    np.testing.assert_array_equal(cw.bcount, cb.bcount)
-    np.testing.assert_array_equal(ew, eb)
-    assert threads > 1 or (len(ew) > 100 and set(ew[:, 2]) == set(range(20)))
 
 
 def test_plain_python_build_agrees_with_compiled(x0_paper):
