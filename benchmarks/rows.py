@@ -185,8 +185,13 @@ def row_core(s: Settings) -> RowResult:
         for tname, trig in triggers.items():
             cases[f"core {tname} threads={threads}"] = core_case(trig, threads)
         cases[f"bare threads={threads}"] = bare_case(threads)
-    # Warm up: compile (or load from the cache) every kernel before anything is timed.
+    # Warm up: compile (or load from the cache) every kernel before anything is timed. The
+    # network's batched step is compiled at once here (a long run would compile it by itself).
+    from navenv import _codegen
+
     t0 = time.perf_counter()
+    generated = _codegen.step_function(net, force=True, batched=True) is not None
+    step_s = time.perf_counter() - t0
     for threads in (1, 2):
         core_case(T.Event(0.4), threads, 1)()
         bare_case(threads, 1)()
@@ -206,7 +211,9 @@ def row_core(s: Settings) -> RowResult:
                 target_value=2e7, ratio_label="fraction of bare",
             ))  # fmt: skip
     res.data = {"agent_substeps_per_s": rate, "B": B, "N": N, "substeps": nsub,
-                "state_rows": S, "M_nonzeros": len(rows), "warmup_s": warm}  # fmt: skip
+                "state_rows": S, "M_nonzeros": len(rows), "warmup_s": warm,
+                "generated_step": generated, "generated_step_s": step_s}  # fmt: skip
+    how = f"built or loaded in {step_s:.1f} s" if generated else "not available: generic kernel"
     res.notes.append(
         f"{nsub} substeps of dt = 1e-3 from t = 0 (x0 uniform in [-5, 5], quadratic "
         f"uncertainty), B = {B} copies of {S} state rows; the bare kernel applies the "
@@ -214,7 +221,8 @@ def row_core(s: Settings) -> RowResult:
         "and none of the neighbour sums, uncertainty, trigger, divergence check or error "
         "accounting; with threads > 1 each thread integrates its own contiguous block of "
         "copies (bit-identical to the serial kernel). The ratio column is the fraction of the "
-        "bare kernel reached."
+        "bare kernel reached. The RK4 step is the network's generated batched step "
+        f"(navenv._codegen, bit-identical to the generic kernel; {how})."
     )
     return res
 

@@ -1,19 +1,22 @@
-"""A network-specialised RK4 step for a single copy, generated from the packed network.
+"""Network-specialised RK4 steps (one copy, or a batch of copies), generated from the packed
+network.
 
 The generic kernel (``navenv._kernel.rk4``) walks index arrays: for one copy (B = 1, the
 PettingZoo env and ``simulate``) its loops, not its arithmetic, set the pace (≈ 1.5 µs per
-substep for the paper's four agents, against ≈ 0.55 µs for a bare loop over the same nonzeros).
-Here the same sums are written out once per network as straight-line code with every index
-and coefficient a literal, compiled by numba as a C callback (``cfunc``) that the kernel calls
-through a function pointer. The kernel itself is compiled once; only this small function is
-compiled per network, and cached on disk.
+substep for the paper's four agents, against ≈ 0.55 µs for a bare loop over the same nonzeros);
+for a batch, its pass over the (rows, B) arrays per nonzero is memory traffic. Here the same
+sums are written out once per network as straight-line code with every index and coefficient a
+literal, compiled by numba as a C callback (``cfunc``) that the kernel calls through a function
+pointer. The kernel itself is compiled once; only these small functions are compiled per
+network, and cached on disk. The batched step runs that body over blocks of copies in a
+scratch block, where the compiler vectorises it across copies (``generate``).
 
 It is not a second copy of the physics: it is emitted from the arrays that the generic ``rhs``
 reads (``Network.packed``), term by term in the order ``rhs`` adds them, with the uncertainty
 delegated to the kernel's own ``uncertainty`` (inlined, with the network's tables as constants).
-Without fastmath every operation is the same IEEE operation, so the result is bit-identical to
-``rk4``
-(``tests/test_codegen.py`` checks it on random networks, and that a changed order would fail).
+Without fastmath every operation is the same IEEE operation (vectorised or not), so the result
+is bit-identical to ``rk4`` (``tests/test_codegen.py`` checks both steps on the paper's scenario
+and a general network, and that a changed coefficient would fail).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import warnings
 
 from navenv import _kernel
 
-__all__ = ["MAX_ROWS", "generate", "signature", "step_function"]
+__all__ = ["MAX_BATCH_ROWS", "MAX_ROWS", "generate", "signature", "step_function"]
 
 # Above this many state rows the generated code takes long to compile (24 rows: 3-7 s; 192
 # rows: 35-57 s measured), and the generic kernel's per-row work, not its loops, dominates.
@@ -38,6 +41,11 @@ MAX_ROWS = 96
 # per 24 state rows (the compile time grows with the rows; at 24 rows it saves ≈ 1 µs per
 # substep), or at once when it is on disk.
 AMORTISE_SUBSTEPS = 100_000
+# The batched step: its straight-line body is vectorised across copies, and compiles slower
+# (≈ 30 s at 24 rows with an uncertainty), so fewer rows, and it waits for this many
+# copy-substeps per 24 rows (≈ 10 s of the generic batched kernel at 24 rows).
+MAX_BATCH_ROWS = 48
+AMORTISE_COPY_SUBSTEPS = 20_000_000
 
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}
@@ -53,8 +61,16 @@ def _ints(a) -> str:
     return "np.array([" + ", ".join(str(int(v)) for v in a.ravel()) + "], dtype=np.int64)"
 
 
-def generate(network) -> str:
-    """The Python source of the specialised step for ``network`` (see the module docstring)."""
+def generate(network, batched: bool = False) -> str:
+    """The Python source of the specialised step for ``network`` (see the module docstring).
+
+    ``batched``: the step of any range of copies of a (rows, B) batch instead of one copy. It
+    copies ``_kernel.BLOCK`` copies at a time into one scratch block (``_kernel.block_offsets``)
+    and runs the same straight-line body over the block's columns: with every access a fixed
+    row of one array of known row stride, the compiler vectorises the loop across copies (on
+    the batch arrays themselves, their runtime row stride defeats it and a power-of-two B makes
+    the rows of one copy collide in the cache).
+    """
     pk = network.packed
     net = pk.net
     N, n, m, p, E, d = (int(v) for v in pk.dims)
@@ -68,7 +84,41 @@ def generate(network) -> str:
     o_cv = _kernel.held_offsets(N, m, d)[3]
     has_unc = pk.terms.shape[0] > 0
     out: list[str] = []
-    emit = out.append
+    ind = "            " if batched else "    "
+    if batched:
+        oX, oH, oT, oW, oO, oQ = (int(v) for v in _kernel.block_offsets(N, n, m, d))
+
+        def held(r):
+            return f"SCR[{oH + r}, j]"
+
+        def work(r):
+            return f"WB[{r}, j]"
+
+        def load(r):
+            return f"SCR[{oX + r}, j]"
+
+        def store(r):
+            return f"SCR[{oO + r}, j]"
+
+        unc_call = "uncertainty(WB, QB, j)"
+    else:
+
+        def held(r):
+            return f"H[{o_cv + r}]"
+
+        def work(r):
+            return f"W[{r}, 0]"
+
+        def load(r):
+            return f"X[{r}]"
+
+        def store(r):
+            return f"XO[{r}]"
+
+        unc_call = "uncertainty(W, Q)"
+
+    def emit(line: str) -> None:
+        out.append(ind + line)
 
     def rhs(xv: str, kv: str) -> None:
         # The sums of _kernel.rhs, in its order; parenthesised so that each "+" is the
@@ -79,19 +129,19 @@ def generate(network) -> str:
                 r = int(c_out[q])
                 acc[r] = f"({acc[r]} + {_lit(c_val[q])} * {xv}{int(c_base[q]) + o})"
             for r in range(nm):
-                emit(f"    {tag}{r} = {acc[r]}")
+                emit(f"{tag}{r} = {acc[r]}")
         for i in range(N):
             for c in range(m):
                 s = "0.0"
                 for e in range(indptr[i], indptr[i + 1]):
                     s = f"({s} + {_lit(w[e])} * yid{int(src[e]) * m + c})"
-                emit(f"    aid{i * m + c} = {s}")
+                emit(f"aid{i * m + c} = {s}")
         if has_unc:
             for r in range(nm):
-                emit(f"    W[{r}, 0] = yr{r}")
-            emit(f"    W[{nm + N * n}, 0] = t")
-            emit("    uncertainty(W, Q)")
-        acc = [f"H[{o_cv + r}]" for r in range(S)]
+                emit(f"{work(r)} = yr{r}")
+            emit(f"{work(nm + N * n)} = t")
+            emit(unc_call)
+        acc = [held(r) for r in range(S)]
         for q in range(M_row.shape[0]):
             r = int(M_row[q])
             acc[r] = f"({acc[r]} + {_lit(M_val[q])} * {xv}{int(M_col[q])})"
@@ -100,64 +150,108 @@ def generate(network) -> str:
             acc[r] = f"({acc[r]} + {_lit(P_val[q])} * aid{int(P_col[q])})"
         for r in range(N * n):
             rr = int(plant_rows[r])
-            term = f"W[{nm + r}, 0]" if has_unc else "0.0"
+            term = work(nm + r) if has_unc else "0.0"
             acc[rr] = f"({acc[rr]} + {term})"
         for r in range(S):
-            emit(f"    {kv}{r} = {acc[r]}")
+            emit(f"{kv}{r} = {acc[r]}")
+
+    def head(line: str) -> None:
+        out.append(line)
 
     kernel_src = pathlib.Path(_kernel.__file__).read_bytes()
-    emit(f"# Generated by navenv._codegen: N={N}, n={n}, m={m}, p={p}, links={E}.")
-    emit(f"# kernel source sha256 {hashlib.sha256(kernel_src).hexdigest()}")
-    emit("import numpy as np")
-    emit("from numba import carray, cfunc, njit")
-    emit("")
-    emit("from navenv._build import compiled")
-    emit("from navenv._codegen import signature")
-    emit("")
+    head(f"# Generated by navenv._codegen: N={N}, n={n}, m={m}, p={p}, links={E}"
+         f"{', batched' if batched else ''}.")
+    head(f"# kernel source sha256 {hashlib.sha256(kernel_src).hexdigest()}")
+    head("import numpy as np")
+    head("from numba import carray, cfunc, njit")
+    head("")
+    head("from navenv._build import compiled")
+    head("from navenv._codegen import signature")
+    head("")
     if has_unc:
         # The uncertainty is the kernel's own function, inlined with this network's tables as
         # constants (which lets the compiler drop its dispatch over term kinds).
-        emit(f"TERMS = {_ints(pk.terms)}.reshape({pk.terms.shape[0]}, 4)")
-        emit(f"DIMS = {_ints(pk.dims)}")
-        emit(f"INDPTR = {_ints(indptr)}")
-        emit(f"SRC = {_ints(src)}")
-        emit("WEIGHT = np.array([" + ", ".join(_lit(v) for v in w) + "])")
-        emit("")
-        emit("")
-        emit("@njit(cache=True)")
-        emit("def uncertainty(W, Q):")
-        emit(f"    compiled.uncertainty(W[{nm + N * n}], W[:{nm}], W, {nm}, Q, TERMS, DIMS, "
-             "INDPTR, SRC, WEIGHT, 0, 1, None)")
-    emit("")
-    emit("")
-    emit("@cfunc(signature(), cache=True)")
-    emit("def step(t0, h, xp, xop, hp, qp, q_rows, wp, tp, dp, ip, sp, gp):")
-    emit(f"    X = carray(xp, ({S},))")
-    emit(f"    XO = carray(xop, ({S},))")
-    emit(f"    H = carray(hp, ({o_cv + S},))")
-    if has_unc:
-        # The kernel's table starts the uncertainty's rows of Q after the trigger's.
-        emit("    Q = carray(qp, (q_rows, 1))[carray(tp, (4,))[1]:]")
-        emit(f"    W = carray(wp, ({nm + N * n + 1}, 1))")
+        col, first = ("b", "b") if batched else ("", "0")
+        head(f"TERMS = {_ints(pk.terms)}.reshape({pk.terms.shape[0]}, 4)")
+        head(f"DIMS = {_ints(pk.dims)}")
+        head(f"INDPTR = {_ints(indptr)}")
+        head(f"SRC = {_ints(src)}")
+        head("WEIGHT = np.array([" + ", ".join(_lit(v) for v in w) + "])")
+        head("")
+        head("")
+        head("@njit(cache=True)" if not batched else "@njit(inline=\"always\")")
+        head(f"def uncertainty(W, Q{', ' + col if col else ''}):")
+        head(f"    compiled.uncertainty(W[{nm + N * n}], W[:{nm}], W, {nm}, Q, TERMS, DIMS, "
+             f"INDPTR, SRC, WEIGHT, {first}, 1, None)")
+    head("")
+    head("")
+    head(f"@cfunc(signature({batched}), cache=True)")
+    if batched:
+        L = _kernel.BLOCK
+        head("def step(tp, h, xp, xop, hp, qp, q_rows, B, terms_p, sp, b0, nb):")
+        head("    T = carray(tp, (B,))")
+        head(f"    X = carray(xp, ({S}, B))")
+        head(f"    XO = carray(xop, ({S}, B))")
+        head(f"    H = carray(hp, ({o_cv + S}, B))")
+        if has_unc:
+            head("    Q = carray(qp, (q_rows, B))[carray(terms_p, (4,))[1]:]")
+            head("    nq = Q.shape[0]")
+        else:
+            head("    nq = 0")
+        # One scratch block with a literal row stride: [X | cvec | t | W | X out | Q].
+        head(f"    SCR = carray(sp, ({oQ} + nq, {L}))")
+        head(f"    WB = SCR[{oW}:{oO}]")
+        head(f"    QB = SCR[{oQ}:]")
+        head(f"    for k0 in range(b0, b0 + nb, {L}):")
+        head(f"        nk = min({L}, b0 + nb - k0)")
+        head(f"        for r in range({S}):")
+        head("            for j in range(nk):")
+        head(f"                SCR[{oX} + r, j] = X[r, k0 + j]")
+        head(f"                SCR[{oH} + r, j] = H[{o_cv} + r, k0 + j]")
+        if has_unc:
+            head("        for r in range(nq):")
+            head("            for j in range(nk):")
+            head(f"                SCR[{oQ} + r, j] = Q[r, k0 + j]")
+        head("        for j in range(nk):")
+        head(f"            SCR[{oT}, j] = T[k0 + j]")
+        head("        for j in range(nk):")
+        t_first = f"t0 = SCR[{oT}, j]"
+    else:
+        head("def step(t0, h, xp, xop, hp, qp, q_rows, wp, tp, dp, ip, sp, gp):")
+        head(f"    X = carray(xp, ({S},))")
+        head(f"    XO = carray(xop, ({S},))")
+        head(f"    H = carray(hp, ({o_cv + S},))")
+        if has_unc:
+            # The kernel's table starts the uncertainty's rows of Q after the trigger's.
+            head("    Q = carray(qp, (q_rows, 1))[carray(tp, (4,))[1]:]")
+            head(f"    W = carray(wp, ({nm + N * n + 1}, 1))")
+        t_first = None
     for r in range(S):
-        emit(f"    x{r} = X[{r}]")
-    emit("    t = t0")
+        emit(f"x{r} = {load(r)}")
+    if t_first:
+        emit(t_first)
+    emit("t = t0")
     rhs("x", "ka")
     for s, (prev, kv) in enumerate((("ka", "kb"), ("kb", "kc"), ("kc", "kd")), start=1):
-        emit(f"    c = {'0.5 * h' if s < 3 else 'h'}")
+        emit(f"c = {'0.5 * h' if s < 3 else 'h'}")
         for r in range(S):
-            emit(f"    s{r} = x{r} + c * {prev}{r}")
-        emit("    t = t0 + c")
+            emit(f"s{r} = x{r} + c * {prev}{r}")
+        emit("t = t0 + c")
         rhs("s", kv)
-    emit("    h6 = h / 6.0")
+    emit("h6 = h / 6.0")
     for r in range(S):
-        emit(f"    XO[{r}] = x{r} + h6 * (ka{r} + 2.0 * kb{r} + 2.0 * kc{r} + kd{r})")
+        emit(f"{store(r)} = x{r} + h6 * (ka{r} + 2.0 * kb{r} + 2.0 * kc{r} + kd{r})")
+    if batched:
+        head(f"        for r in range({S}):")
+        head("            for j in range(nk):")
+        head(f"                XO[r, k0 + j] = SCR[{oO} + r, j]")
     return "\n".join(out) + "\n"
 
 
-def signature():
-    """The numba signature of every generated step (``_kernel.STEP_SIGNATURE``)."""
-    return _kernel.STEP_SIGNATURE
+def signature(batched: bool = False):
+    """The numba signature of the generated steps (``_kernel.STEP_SIGNATURE``, or
+    ``_kernel.BATCH_STEP_SIGNATURE`` for ``batched``)."""
+    return _kernel.BATCH_STEP_SIGNATURE if batched else _kernel.STEP_SIGNATURE
 
 
 def _cache_dirs() -> list[pathlib.Path]:
@@ -196,43 +290,50 @@ def _import(name: str, path: pathlib.Path):
     return module.step
 
 
-def _key(network) -> tuple[str, str]:
-    source = generate(network)
+def _key(network, batched: bool) -> tuple[str, str]:
+    source = generate(network, batched)
     return hashlib.sha256(source.encode()).hexdigest()[:20], source
 
 
-def step_function(network, substeps: int = 0, *, force: bool = False):
+def step_function(network, substeps: int = 0, *, force: bool = False, batched: bool = False):
     """The compiled specialised step of ``network``, or None (too large, or not yet worth it).
 
-    ``substeps``: single-copy substeps about to be run; once a network's count in this process
-    reaches ``AMORTISE_SUBSTEPS`` per 24 state rows (or ``force``) its step is compiled. A step
-    already on disk is loaded at once. ``NAVENV_SPECIALISE=0`` turns the fast path off, ``=1``
-    compiles at once. Any failure (no writable cache folder, a failed compile) is reported
-    once as a warning and the generic kernel is used.
+    ``substeps``: single-copy substeps (``batched``: copy-substeps) about to be run; once a
+    network's count in this process reaches ``AMORTISE_SUBSTEPS`` (``AMORTISE_COPY_SUBSTEPS``)
+    per 24 state rows (or ``force``) its step is compiled. A step already on disk is loaded at
+    once. ``NAVENV_SPECIALISE=0`` turns the fast path off, ``=1`` compiles at once. Any failure
+    (no writable cache folder, a failed compile) is reported once as a warning and the generic
+    kernel is used.
     """
     mode = os.environ.get("NAVENV_SPECIALISE", "auto")
     if mode == "0" or _kernel._PURE:
         return None
     # The key is content (the source's hash), so it may travel with a pickled network; the
     # compiled function (an address in this process) stays in this module.
-    memo = network.__dict__.get("_navenv_step_key")
+    memos = network.__dict__.get("_navenv_step_key")
+    if not isinstance(memos, dict):
+        memos = {}
+        object.__setattr__(network, "_navenv_step_key", memos)
+    memo = memos.get(batched)
     if memo is None:
         rows = network.N * network.local_size
-        memo = (*_key(network), rows) if rows <= MAX_ROWS else (None, None, rows)
-        object.__setattr__(network, "_navenv_step_key", memo)
+        limit = MAX_BATCH_ROWS if batched else MAX_ROWS
+        memo = memos[batched] = ((*_key(network, batched), rows) if rows <= limit
+                                 else (None, None, rows))
     key, source, rows = memo
     if key is None or key in _failed:
         return None
     fn = _loaded.get(key)
     if fn is not None:
         return fn
+    threshold = AMORTISE_COPY_SUBSTEPS if batched else AMORTISE_SUBSTEPS
     with _lock:
         fn = _loaded.get(key)
         if fn is not None:
             return fn
         before = _usage.get(key)
         _usage[key] = (before or 0) + int(substeps)
-        due = _usage[key] >= AMORTISE_SUBSTEPS * max(1.0, rows / 24)
+        due = _usage[key] >= threshold * max(1.0, rows / 24)
         if before is not None and not (due or force or mode == "1"):
             return None  # the disk was looked at on the first call
         folders = _cache_dirs()

@@ -43,6 +43,8 @@ if _PURE:
     def _step_at(address):  # the plain build never calls a generated step
         return None
 
+    _batch_step_at = _step_at
+
     def _borrowed(a):
         return a
 
@@ -61,22 +63,33 @@ else:
     # terms, dims, indptr, src, w), Xout = one RK4 step of one copy.
     STEP_SIGNATURE = types.void(types.float64, types.float64, _F64P, _F64P, _F64P, _F64P,
                                 types.int64, _F64P, _I64P, _I64P, _I64P, _I64P, _F64P)
+    # A generated batched step: step(t (B), h, X, Xout, H, Q, q_rows, B, terms, scratch, b0,
+    # nb), Xout[:, b0:b0 + nb] = one RK4 step of those copies; scratch: block_rows x BLOCK.
+    BATCH_STEP_SIGNATURE = types.void(_F64P, types.float64, _F64P, _F64P, _F64P, _F64P,
+                                      types.int64, types.int64, _I64P, _F64P, types.int64,
+                                      types.int64)
 
-    @intrinsic
-    def _step_at(typingctx, address):
-        """The generated step at a C address, as a callable. The kernel takes the address (an
-        integer) rather than the cfunc object, whose typing costs ~40 µs of Python per call."""
-        fty = types.FunctionType(STEP_SIGNATURE)
+    def _function_at(signature):
+        @intrinsic
+        def at(typingctx, address):
+            fty = types.FunctionType(signature)
 
-        def codegen(context, builder, sig, args):
-            fn = cgutils.create_struct_proxy(fty)(context, builder)
-            vp = context.get_value_type(types.voidptr)
-            fn.c_addr = builder.inttoptr(args[0], vp)
-            fn.py_addr = cgutils.get_null_value(vp)
-            fn.jit_addr = cgutils.get_null_value(vp)
-            return fn._getvalue()
+            def codegen(context, builder, sig, args):
+                fn = cgutils.create_struct_proxy(fty)(context, builder)
+                vp = context.get_value_type(types.voidptr)
+                fn.c_addr = builder.inttoptr(args[0], vp)
+                fn.py_addr = cgutils.get_null_value(vp)
+                fn.jit_addr = cgutils.get_null_value(vp)
+                return fn._getvalue()
 
-        return fty(types.int64), codegen
+            return fty(types.int64), codegen
+
+        return at
+
+    # The generated step at a C address, as a callable. The kernel takes the address (an
+    # integer) rather than the cfunc object, whose typing costs ~40 µs of Python per call.
+    _step_at = _function_at(STEP_SIGNATURE)
+    _batch_step_at = _function_at(BATCH_STEP_SIGNATURE)
 
     @intrinsic
     def _borrowed(typingctx, arr):
@@ -336,6 +349,23 @@ def workspace_rows(N, n, m):
     return 3 * N * m + N * n
 
 
+# Copies per block of a generated batched step (navenv._codegen), and its scratch layout.
+BLOCK = 64
+
+
+@jit()
+def block_offsets(N, n, m, d):
+    """Rows of a batched step's scratch block: X, cvec, t, W (outputs, Delta, t), X out, Q."""
+    S = N * d
+    o_x = 0
+    o_h = S
+    o_t = 2 * S
+    o_w = 2 * S + 1
+    o_out = o_w + N * m + N * n + 1
+    o_q = o_out + S
+    return o_x, o_h, o_t, o_w, o_out, o_q
+
+
 @jit()
 def rk4(t0, h, X, Xout, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback):
     """Xout = one classical RK4 step of size h from X at times t0 (per copy)."""
@@ -368,26 +398,31 @@ def _ys(X, Cm, i, c, d, o_xs, n, b):
     return y
 
 
-@jit()
+@jit(inline="always")
 def _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G):
-    # G[b] = ||y_s,i - own_i||_inf for copies b0 .. b0 + nb - 1.
+    # G[0, b] = ||y_s,i - own_i||_inf for copies b0 .. b0 + nb - 1 (G[1] is scratch). The
+    # loops over copies are innermost and free of branches, so that they vectorise.
     for b in range(b0, b0 + nb):
-        G[b] = 0.0
+        G[0, b] = 0.0
     for c in range(m):
         for b in range(b0, b0 + nb):
-            y = 0.0
-            for k in range(n):
-                y += Cm[i, c, k] * X[i * d + o_xs + k, b]
-            v = abs(y - H[i * m + c, b])
-            if v > G[b]:
-                G[b] = v
+            G[1, b] = 0.0
+        for k in range(n):
+            cc = Cm[i, c, k]
+            row = i * d + o_xs + k
+            for b in range(b0, b0 + nb):
+                G[1, b] += cc * X[row, b]
+        for b in range(b0, b0 + nb):
+            v = abs(G[1, b] - H[i * m + c, b])
+            g = G[0, b]
+            G[0, b] = v if v > g else g
 
 
 def _trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
     """PHI[i, b] = trigger function of agent i for copy b at time tt[b]; fires when >= 0.
 
     Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy).
-    ``G`` is scratch of length B.
+    ``G`` is scratch of shape (3, B).
     """
     Cm, indptr, src, w = net[8], net[9], net[10], net[11]
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
@@ -411,7 +446,7 @@ def _trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
         for i in range(N):
             _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
             for b in range(b0, b0 + nb):
-                PHI[i, b] = G[b] - Q[qo + i, b]
+                PHI[i, b] = G[0, b] - Q[qo + i, b]
     elif kind == TRIG_DECAYING:
         for i in range(N):
             _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
@@ -419,7 +454,7 @@ def _trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
                 c0 = Q[qo + 3 * i, b]
                 c1 = Q[qo + 3 * i + 1, b]
                 al = Q[qo + 3 * i + 2, b]
-                PHI[i, b] = G[b] - (c0 + c1 * math.exp(-al * tt[b]))
+                PHI[i, b] = G[0, b] - (c0 + c1 * math.exp(-al * tt[b]))
     elif kind == TRIG_STATE:
         for i in range(N):
             # ||(Lap yhat)_i||_inf = ||d_i yhat_i - sum_j a_ij yhat_j||_inf, from held values.
@@ -434,7 +469,7 @@ def _trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
                     if v > lv:
                         lv = v
                 thr = Q[qo + 2 * i, b] + Q[qo + 2 * i + 1, b] * lv
-                PHI[i, b] = G[b] - thr
+                PHI[i, b] = G[0, b] - thr
     else:  # TRIG_CENTRAL: ||yhat - y_s||_2 >= sigma ||Lap y_s||_2 / ||Lap||_2, all agents at once
         for b in range(b0, b0 + nb):
             gap2 = 0.0
@@ -697,9 +732,10 @@ def _receiver(indptr, e, N):
 
 
 @jit(inline="always")
-def _errors(X, b0, nb, dims, Cm, E):
+def _errors(X, b0, nb, dims, Cm, E, G):
     """Per copy: E[0, b] = max_i ||y_s - y_id||_inf, E[1, b] = max_i ||y - y_s||_inf, and the
-    per-agent values in E[2 + i, b] and E[2 + N + i, b]."""
+    per-agent values in E[2 + i, b] and E[2 + N + i, b]. ``G`` (3, B) is scratch: the outputs
+    are summed there so that every loop over copies is innermost and branch-free."""
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     lo = local_offsets(n, m, p)
     o_xid, o_xs, o_x = lo[0], lo[2], lo[7]
@@ -710,36 +746,38 @@ def _errors(X, b0, nb, dims, Cm, E):
         base = i * d
         for c in range(m):
             for b in range(b0, b0 + nb):
-                yid = 0.0
-                ys = 0.0
-                y = 0.0
-                for k in range(n):
-                    cc = Cm[i, c, k]
-                    yid += cc * X[base + o_xid + k, b]
-                    ys += cc * X[base + o_xs + k, b]
-                    y += cc * X[base + o_x + k, b]
-                d1 = abs(ys - yid)
-                d2 = abs(y - ys)
-                if d1 > E[2 + i, b]:
-                    E[2 + i, b] = d1
-                if d2 > E[2 + N + i, b]:
-                    E[2 + N + i, b] = d2
+                G[0, b] = 0.0
+                G[1, b] = 0.0
+                G[2, b] = 0.0
+            for k in range(n):
+                cc = Cm[i, c, k]
+                for b in range(b0, b0 + nb):
+                    G[0, b] += cc * X[base + o_xid + k, b]
+                    G[1, b] += cc * X[base + o_xs + k, b]
+                    G[2, b] += cc * X[base + o_x + k, b]
+            for b in range(b0, b0 + nb):
+                d1 = abs(G[1, b] - G[0, b])
+                d2 = abs(G[2, b] - G[1, b])
+                e1 = E[2 + i, b]
+                e2 = E[2 + N + i, b]
+                E[2 + i, b] = d1 if d1 > e1 else e1
+                E[2 + N + i, b] = d2 if d2 > e2 else e2
         for b in range(b0, b0 + nb):
-            if E[2 + i, b] > E[0, b]:
-                E[0, b] = E[2 + i, b]
-            if E[2 + N + i, b] > E[1, b]:
-                E[1, b] = E[2 + N + i, b]
+            e1 = E[2 + i, b]
+            e2 = E[2 + N + i, b]
+            E[0, b] = e1 if e1 > E[0, b] else E[0, b]
+            E[1, b] = e2 if e2 > E[1, b] else E[1, b]
 
 
 @jit()
 def _finite(X, xmax, b0, nb, ok):
     # ok[b] = every state of copy b finite and within |x| <= xmax (NaN fails the comparison).
+    # A select, not a branch, so that the loop over copies vectorises.
     for b in range(b0, b0 + nb):
         ok[b] = 1
     for r in range(X.shape[0]):
         for b in range(b0, b0 + nb):
-            if not (abs(X[r, b]) <= xmax):
-                ok[b] = 0
+            ok[b] = ok[b] if abs(X[r, b]) <= xmax else 0
 
 
 @jit()
@@ -849,7 +887,7 @@ def _candidates_max(PHI, b, cand, nc):
 @jit()
 def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
                      terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count, xmax, ok, chan, CF,
-                     CI, fast, fast_on, callback):
+                     CI, fast, batch, scr, fast_on, callback):
     """Advance copy b over one substep [t0, t0 + dt] in pieces: each event inside it is located
     and fired exactly, and the substep is split at each packet arrival.
 
@@ -877,11 +915,14 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             h = CF[o_tn, b] - t
         if not full:
             tb[b] = t
-            if fast_on:
+            if fast_on == 1:
                 # The generated step of this network (navenv._codegen): rk4's numbers. Called
                 # here, not through a helper, so that no array changes hands (refcounts).
                 fast(t, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
                      terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
+            elif fast_on == 2:
+                batch(tb.ctypes, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
+                      X.shape[1], terms.ctypes, scr.ctypes, b, 1)
             else:
                 rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
             _finite(Xn, xmax, b, 1, ok)
@@ -932,10 +973,13 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                 gs = _candidates_max(PHI, b, cand, nc)
             else:
                 tb[b] = t
-                if fast_on:
+                if fast_on == 1:
                     fast(t, s, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
                          terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes,
                          net[11].ctypes)
+                elif fast_on == 2:
+                    batch(tb.ctypes, s, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
+                          X.shape[1], terms.ctypes, scr.ctypes, b, 1)
                 else:
                     rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
                 gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
@@ -953,9 +997,12 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                 side = -1
         # Step exactly to the event instant t + c and fire every agent whose phi >= 0 there.
         tb[b] = t
-        if fast_on:
+        if fast_on == 1:
             fast(t, c, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
                  terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
+        elif fast_on == 2:
+            batch(tb.ctypes, c, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], X.shape[1],
+                  terms.ctypes, scr.ctypes, b, 1)
         else:
             rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
         _finite(Xn, xmax, b, 1, ok)
@@ -979,7 +1026,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
 @jit()
 def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                   lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn, K,
-                  Xs, W, ts, tb, fast, fast_on, callback):
+                  Xs, W, ts, tb, fast, batch, scr, fast_on, callback):
     """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``)."""
     N = dims[0]
     S = X.shape[0]
@@ -992,12 +1039,13 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     ttol = TIME_TOL_REL * dt
     Cm = net[8]
     PHI = np.empty((N, B))
-    G = np.empty(B)
+    G = np.empty((3, B))
     tt = np.empty(B)
     E = np.empty((2 + 2 * N, B))
     ok = np.empty(B, dtype=np.int64)
     fired = np.zeros(B, dtype=np.int64)
     stepped = np.zeros(B, dtype=np.int64)
+    take = np.zeros(B, dtype=np.bool_)
     # Broadcasts requested at the start of the call (t = 0, or the env's broadcast actions).
     for b in range(b0, b0 + nb):
         if status[b] != ST_RUNNING:
@@ -1012,7 +1060,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
             for b in range(b0, b0 + nb):
                 rec[0, r, b] = X[r, b]
     # e at the start of the call, for the trapezoid rule.
-    _errors(X, b0, nb, dims, Cm, E)
+    _errors(X, b0, nb, dims, Cm, E, G)
     for b in range(b0, b0 + nb):
         acc[4, b] = E[0, b]
         acc[5, b] = E[1, b]
@@ -1022,9 +1070,12 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     for k in range(nsub):
         for b in range(b0, b0 + nb):
             tb[b] = kstep[b] * dt
-        if fast_on:
+        if fast_on == 1:
             fast(tb[b0], dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
                  terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
+        elif fast_on == 2:
+            batch(tb.ctypes, dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], B,
+                  terms.ctypes, scr.ctypes, b0, nb)
         else:
             rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
         _finite(Xn, xmax, b0, nb, ok)
@@ -1035,19 +1086,20 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
                 tt[b] = tb[b] + dt
             _trigger_phi_inline(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G)
             for b in range(b0, b0 + nb):
-                if _max_phi(PHI, b, N) >= 0.0:
-                    fired[b] = 1
+                fired[b] = 1 if _max_phi(PHI, b, N) >= 0.0 else 0
         if channel:
             # A packet arriving inside the substep changes the held values there: the full
             # step is not valid for that copy.
             for b in range(b0, b0 + nb):
                 if CF[o_tn, b] < tb[b] + dt - ttol:
                     fired[b] = 2
-        # Copies without an event take the full step (vectorised); the others go in pieces.
+        # Copies without an event take the full step (vectorised: a select, not a branch);
+        # the others go in pieces.
+        for b in range(b0, b0 + nb):
+            take[b] = ok[b] == 1 and fired[b] == 0 and status[b] == ST_RUNNING
         for r in range(S):
             for b in range(b0, b0 + nb):
-                if ok[b] == 1 and fired[b] == 0 and status[b] == ST_RUNNING:
-                    X[r, b] = Xn[r, b]
+                X[r, b] = Xn[r, b] if take[b] else X[r, b]
         for b in range(b0, b0 + nb):
             stepped[b] = 0
             if status[b] != ST_RUNNING:
@@ -1057,7 +1109,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
                 good = _locate_and_step(b, tb[b], dt, fired[b] == 1, continuous, X, Xn, K, Xs,
                                         ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
                                         tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
-                                        fast, fast_on, callback)
+                                        fast, batch, scr, fast_on, callback)
             elif good and channel and CF[o_tn, b] <= tb[b] + dt + ttol:
                 deliver_due(b, tb[b] + dt + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
             if not good:
@@ -1069,22 +1121,24 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
                 t1 = kstep[b] * dt
                 _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
                 _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
-        _errors(X, b0, nb, dims, Cm, E)
+        _errors(X, b0, nb, dims, Cm, E, G)
+        # Selects rather than branches, so that the loops over copies vectorise.
         for b in range(b0, b0 + nb):
-            if stepped[b] == 1:
-                acc[0, b] += 0.5 * dt * (acc[4, b] + E[0, b])
-                acc[1, b] += 0.5 * dt * (acc[5, b] + E[1, b])
-                acc[4, b] = E[0, b]
-                acc[5, b] = E[1, b]
-                if E[0, b] > acc[2, b]:
-                    acc[2, b] = E[0, b]
-                if E[1, b] > acc[3, b]:
-                    acc[3, b] = E[1, b]
+            on = stepped[b] == 1
+            e0 = E[0, b]
+            e1 = E[1, b]
+            acc[0, b] = acc[0, b] + 0.5 * dt * (acc[4, b] + e0) if on else acc[0, b]
+            acc[1, b] = acc[1, b] + 0.5 * dt * (acc[5, b] + e1) if on else acc[1, b]
+            acc[4, b] = e0 if on else acc[4, b]
+            acc[5, b] = e1 if on else acc[5, b]
+            acc[2, b] = e0 if on and e0 > acc[2, b] else acc[2, b]
+            acc[3, b] = e1 if on and e1 > acc[3, b] else acc[3, b]
         for i in range(2 * N):
             for b in range(b0, b0 + nb):
-                if stepped[b] == 1:
-                    acc_agent[i, b] += 0.5 * dt * (acc_agent[2 * N + i, b] + E[2 + i, b])
-                    acc_agent[2 * N + i, b] = E[2 + i, b]
+                on = stepped[b] == 1
+                a = acc_agent[i, b] + 0.5 * dt * (acc_agent[2 * N + i, b] + E[2 + i, b])
+                acc_agent[i, b] = a if on else acc_agent[i, b]
+                acc_agent[2 * N + i, b] = E[2 + i, b] if on else acc_agent[2 * N + i, b]
         if record:
             for r in range(S):
                 for b in range(b0, b0 + nb):
@@ -1122,7 +1176,14 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
     N, n, m, p = dims[0], dims[1], dims[2], dims[3]
     B = X.shape[1]
     Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
+    # fast_on: 1 = fast_addr is the network's generated single-copy step (B = 1), 2 = its
+    # generated batched step (any B), 0 = the generic rk4.
+    if fast_on == 1 and B != 1:
+        fast_on = 0
     fast = _step_at(fast_addr)
+    batch = _batch_step_at(fast_addr)
+    d = local_offsets(n, m, p)[8]
+    scr = np.empty((block_offsets(N, n, m, d)[5] + Q.shape[0]) * BLOCK if fast_on == 2 else 0)
     X, H, Q, kstep, status, force = (_borrowed(X), _borrowed(H), _borrowed(Q), _borrowed(kstep),
                                      _borrowed(status), _borrowed(force))
     dims, terms, trig, bcount, acc = (_borrowed(dims), _borrowed(terms), _borrowed(trig),
@@ -1140,11 +1201,11 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
         # aliasing checks), which otherwise dominate a single copy's cost.
         advance_chunk(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                       lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
-                      K, Xs, W, ts, tb, fast, fast_on, callback)
+                      K, Xs, W, ts, tb, fast, batch, scr, fast_on, callback)
     else:
         advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                       lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
-                      K, Xs, W, ts, tb, fast, 0, callback)
+                      K, Xs, W, ts, tb, fast, batch, scr, fast_on, callback)
 
 
 @jit(parallel=True)
@@ -1179,7 +1240,8 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
             else:
                 rc = np.zeros((0, X.shape[0], b1 - b0))
             advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
-                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr, 0, None)
+                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr,
+                    2 if fast_on == 2 else 0, None)
             X[:, b0:b1] = Xc
             H[:, b0:b1] = Hc
             kstep[b0:b1] = kc

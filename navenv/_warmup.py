@@ -21,6 +21,7 @@ def compile_all() -> float:
     start = time.perf_counter()
     net = navenv.scenarios.paper()
     _codegen.step_function(net, force=True)  # the env's and simulate's single-copy step
+    _codegen.step_function(net, force=True, batched=True)  # the vector env's, over copies
     navenv.simulate(net, triggers.Event(0.4), np.zeros(4), 0.01)  # serial, single copy
     trig = triggers.Event(0.4)
     unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)

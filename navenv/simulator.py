@@ -214,13 +214,15 @@ def advance(
         prep = args_memo[network] = [network.uncertainty.make_callback(N, network.n), (0, 0)]
     cb = prep[0]
     fast_args = prep[1]
-    if fast_args[1] == 0 and B == 1 and cb is None:
-        fast = _codegen.step_function(network, nsub)
+    if fast_args[1] == 0 and cb is None:
+        # The network's generated step (navenv._codegen): kernel mode 1 for one copy, 2 for
+        # a batch; same numbers as the generic kernel.
+        fast = _codegen.step_function(network, nsub * B, batched=B > 1)
         if fast is not None:
-            fast_args = prep[1] = (fast.address, 1)
+            fast_args = prep[1] = (fast.address, 1 if B == 1 else 2)
     if fast_args[1] and not (state.X.flags.c_contiguous and state.H.flags.c_contiguous
                              and state.Q.flags.c_contiguous):
-        fast_args = (0, 0)  # the generated step reads one contiguous column
+        fast_args = (0, 0)  # the generated steps read C-ordered (rows, B) arrays
     if record:
         rec = np.empty((nsub + 1, S, B))  # the kernel writes every row, diverged copies too
     else:

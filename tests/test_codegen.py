@@ -1,9 +1,11 @@
-"""The generated single-copy step (navenv._codegen) computes exactly what the generic kernel does.
+"""The generated steps (navenv._codegen) compute exactly what the generic kernel does.
 
-Every case runs ``simulate`` twice, with the fast path forced on and off
-(``NAVENV_SPECIALISE``), and requires the same trajectories, broadcasts and deliveries bit for
-bit: the located event instants and the channel's arrivals go through the generated step too.
-A mutation test shows that a generated step one ulp away in one coefficient is caught.
+Every case runs twice, with the fast path forced on and off (``NAVENV_SPECIALISE``), and
+requires the same trajectories, broadcasts and deliveries bit for bit: the located event
+instants and the channel's arrivals go through the generated step too. The single-copy step
+runs through ``simulate``; the batched one through ``simulator.advance`` on a batch of copies
+wider than one block (serial and threaded). A mutation test shows that a generated step one
+ulp away in one coefficient is caught, for both.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from navenv import uncertainty as U
 from navenv.algorithms import LinearAlgorithm
 from navenv.graph import Graph
 from navenv.model import AgentModel
+from navenv.simulator import advance, attach_channel, initial_state, set_trigger
 
 GRAPH = Graph.from_edges([(0, 1), (1, 2), (2, 3), (3, 0)], 4, weights=[0.5, 1.5, 2.0, 1.0])
 
@@ -80,6 +83,40 @@ def test_generated_step_is_bit_identical_on_the_paper_scenario(monkeypatch, x0_p
     _same(fast, slow)
 
 
+def _batch_run(monkeypatch, mode: str, net, trigger, B: int, nsub: int, channel=None,
+               threads: int = 1) -> list:
+    # B copies from different states and uncertainty draws, recorded (serial) or threaded.
+    monkeypatch.setenv("NAVENV_SPECIALISE", mode)
+    N = net.N
+    rng = np.random.default_rng(7)
+    x0 = rng.uniform(-5, 5, (B, N, net.n))
+    unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
+    st = initial_state(net, x0, unc, trigger.params(N).size)
+    set_trigger(st, trigger, N)
+    if channel is not None:
+        attach_channel(st, net, navenv.channels.make_channel(channel), 1e-3, np.arange(B) + 1)
+    advance(net, st, 0, 1e-3, trigger, force=np.ones((N, B), dtype=np.bool_))
+    serial = threads == 1
+    c, rec, ev = advance(net, st, nsub, 1e-3, trigger, record=serial,
+                         events_capacity=4000 if serial else 0, threads=threads)  # fmt: skip
+    assert st._args[net][1][1] == (2 if mode == "1" else 0)  # the batched step, or not
+    return [st.X, st.H, st.kstep, c.bcount, c.acc, c.acc_agent, rec, ev]
+
+
+@pytest.mark.parametrize(("unc", "trigger", "channel"), PAPER_CASES)
+def test_batched_step_is_bit_identical_on_the_paper_scenario(monkeypatch, unc, trigger,
+                                                             channel):
+    net = navenv.scenarios.paper(unc)
+    assert _codegen.step_function(net, force=True, batched=True) is not None
+    # 67 copies: a full block of _kernel.BLOCK and a partial one.
+    for threads in (1, 2):
+        fast = _batch_run(monkeypatch, "1", net, trigger, 67, 600, channel, threads)
+        slow = _batch_run(monkeypatch, "0", net, trigger, 67, 600, channel, threads)
+        assert fast[3].sum() > 67 or isinstance(trigger, T.Never)
+        for a, b in zip(fast, slow, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_generated_step_is_bit_identical_on_a_general_network(monkeypatch):
     net = _general_network()
     x0 = np.random.default_rng(5).normal(size=(4, 3))
@@ -87,6 +124,29 @@ def test_generated_step_is_bit_identical_on_a_general_network(monkeypatch):
     slow = _run(monkeypatch, "0", net, T.Event(0.05), x0, 1.0)
     assert len(fast.broadcasts) > 8
     _same(fast, slow)
+
+
+def test_batched_step_is_bit_identical_on_a_general_network(monkeypatch):
+    # n = 2, m = 2, p = 1 on two agents: every kind of row within the batched step's size limit.
+    rng = np.random.default_rng(2)
+    n, m, N = 2, 2, 2
+    alg = LinearAlgorithm(
+        p=1, Fn=rng.normal(size=(N, n, m)), f0=rng.normal(size=(N, n)),
+        Hy=rng.normal(size=(m, m)), Ho=rng.normal(size=(m, m)), Hn=rng.normal(size=(m, m)),
+        Hz=rng.normal(size=(m, 1)), h0=rng.normal(size=m), Gz=-np.eye(1),
+        Gy=rng.normal(size=(1, m)), Go=rng.normal(size=(1, m)), Gn=rng.normal(size=(1, m)),
+        g0=rng.normal(size=1),
+    )  # fmt: skip
+    unc = U.Sinusoid(0.3, 2.0, 0.1) + U.Linear(0.05) + U.Coupling(0.1, "tanh", relative=True)
+    graph = Graph.from_edges([(0, 1)], 2, weights=[0.7])
+    net = navenv.Network(models=AgentModel.random(n, m, seed=3), graph=graph,
+                         algorithm=alg, uncertainty=unc, omega=[10.0, 25.0], name="small")
+    assert _codegen.step_function(net, force=True, batched=True) is not None
+    fast = _batch_run(monkeypatch, "1", net, T.Event(0.05), 70, 200)
+    slow = _batch_run(monkeypatch, "0", net, T.Event(0.05), 70, 200)
+    assert fast[3].sum() > 70 * 2
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_env_single_copy_is_unchanged_by_the_generated_step(monkeypatch):
@@ -123,11 +183,20 @@ def test_a_one_ulp_change_in_the_generated_step_is_detected(monkeypatch, x0_pape
     a = _run(monkeypatch, "1", mutated, T.Event(0.4), x0_paper, 1.0)
     b = _run(monkeypatch, "0", net, T.Event(0.4), x0_paper, 1.0)
     assert not np.array_equal(a.real.x, b.real.x)
+    monkeypatch.setattr(_codegen, "_lit", nudged)
+    monkeypatch.setenv("NAVENV_SPECIALISE", "auto")
+    assert _codegen.step_function(mutated, force=True, batched=True) is not None
+    monkeypatch.setattr(_codegen, "_lit", original)
+    a = _batch_run(monkeypatch, "1", mutated, T.Never(), 3, 100)
+    b = _batch_run(monkeypatch, "0", net, T.Never(), 3, 100)
+    assert not np.array_equal(a[0], b[0])
 
 
 def test_fast_path_is_off_for_large_networks_and_on_request(monkeypatch):
     big = navenv.scenarios.consensus(_codegen.MAX_ROWS // 6 + 1)
     assert _codegen.step_function(big, force=True) is None
+    wide = navenv.scenarios.consensus(_codegen.MAX_BATCH_ROWS // 6 + 1)
+    assert _codegen.step_function(wide, force=True, batched=True) is None
     monkeypatch.setenv("NAVENV_SPECIALISE", "0")
     assert _codegen.step_function(navenv.scenarios.paper(), force=True) is None
 
@@ -142,6 +211,10 @@ def test_compiling_waits_until_it_pays(monkeypatch, tmp_path):
     fn = _codegen.step_function(net, _codegen.AMORTISE_SUBSTEPS)
     assert fn is not None
     assert _codegen.step_function(net, 0) is fn
+    # The batched step counts copy-substeps, separately.
+    assert _codegen.step_function(net, _codegen.AMORTISE_SUBSTEPS, batched=True) is None
+    many = _codegen.step_function(net, _codegen.AMORTISE_COPY_SUBSTEPS, batched=True)
+    assert many is not None and many is not fn
     # A new process finds the compiled step on disk and takes it at once.
     code = (
         "import navenv; from navenv import _codegen, uncertainty as U; "
