@@ -418,11 +418,13 @@ def _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G):
             G[0, b] = v if v > g else g
 
 
-def _trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
+@jit(inline="always")
+def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
     """PHI[i, b] = trigger function of agent i for copy b at time tt[b]; fires when >= 0.
 
     Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy).
-    ``G`` is scratch of shape (3, B).
+    ``G`` is scratch of shape (3, B). Inlined where it is used: a call passes its arguments (the
+    18 arrays of ``net`` among them) by value, ~120 ns for one copy, more than the check.
     """
     Cm, indptr, src, w = net[8], net[9], net[10], net[11]
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
@@ -490,11 +492,6 @@ def _trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
                 PHI[i, b] = val
 
 
-trigger_phi = jit()(_trigger_phi)
-# The same function inlined, for the check after every substep: a call passes its arguments
-# (the 18 arrays of ``net`` among them) by value, ~120 ns per call for one copy, several times
-# the check itself.
-_trigger_phi_inline = jit(inline="always")(_trigger_phi)
 
 
 @jit()
@@ -769,7 +766,7 @@ def _errors(X, b0, nb, dims, Cm, E, G):
             E[1, b] = e2 if e2 > E[1, b] else E[1, b]
 
 
-@jit()
+@jit(inline="always")
 def _finite(X, xmax, b0, nb, ok):
     # ok[b] = every state of copy b finite and within |x| <= xmax (NaN fails the comparison).
     # A select, not a branch, so that the loop over copies vectorises.
@@ -843,7 +840,7 @@ def _lower_bound(arr, v):
     return lo
 
 
-@jit()
+@jit(inline="always")
 def _navigator_step(i, b, s, X, Xn, H, net, dims, Kn):
     """Xn[navigator rows of agent i, b] = one RK4 step of size s of agent i's navigator alone.
 
@@ -887,18 +884,16 @@ def _candidates_max(PHI, b, cand, nc):
 @jit()
 def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
                      terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count, xmax, ok, chan, CF,
-                     CI, fast, batch, scr, fast_on, callback):
+                     CI, fast, batch, scr, fast_on, callback, cand, Kn):
     """Advance copy b over one substep [t0, t0 + dt] in pieces: each event inside it is located
     and fired exactly, and the substep is split at each packet arrival.
 
     ``have_full``: on entry Xn[:, b] holds the full step from X[:, b]. ``continuous``: the
     trigger is checked inside the substep. Returns False when the state diverged (X[:, b] then
-    holds the last finite state)."""
+    holds the last finite state). ``cand`` (N) and ``Kn`` (5, n + p) are scratch."""
     N = dims[0]
     channel = CF.shape[0] > 0
     o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
-    cand = np.empty(N, dtype=np.int64)
-    Kn = np.empty((5, dims[1] + dims[3]))
     t = t0
     t_end = t0 + dt
     tol = EVENT_TOL_REL * dt
@@ -969,7 +964,8 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                     for j in range(nc):
                         _navigator_step(cand[j], b, s, X, Xn, H, net, dims, Kn)
                 tt[b] = t + s
-                trigger_phi(tt, Xn, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G)
+                trigger_phi(tt, Xn, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI,
+                                    G)
                 gs = _candidates_max(PHI, b, cand, nc)
             else:
                 tb[b] = t
@@ -1023,11 +1019,16 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     return True
 
 
-@jit()
-def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                  lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn, K,
-                  Xs, W, ts, tb, fast, batch, scr, fast_on, callback):
-    """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``)."""
+def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                   lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
+                   scratch, fast, batch, fast_on, callback):
+    """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``).
+
+    ``scratch`` = ``_scratch(...)`` and the batched step's scratch block; ``fast``, ``batch``:
+    the generated steps, ``fast_on`` which one to use (``advance``). The scratch is packed so
+    that a call has at most 30 arguments: Python passes more as ``*args``, which numba cannot
+    inline."""
+    Xn, K, Xs, W, ts, tb, scr = scratch
     N = dims[0]
     S = X.shape[0]
     B = X.shape[1]
@@ -1046,6 +1047,8 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
     fired = np.zeros(B, dtype=np.int64)
     stepped = np.zeros(B, dtype=np.int64)
     take = np.zeros(B, dtype=np.bool_)
+    cand = np.empty(N, dtype=np.int64)  # the event locator's scratch
+    Kn = np.empty((5, dims[1] + dims[3]))
     # Broadcasts requested at the start of the call (t = 0, or the env's broadcast actions).
     for b in range(b0, b0 + nb):
         if status[b] != ST_RUNNING:
@@ -1084,7 +1087,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
         if continuous:
             for b in range(b0, b0 + nb):
                 tt[b] = tb[b] + dt
-            _trigger_phi_inline(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G)
+            trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G)
             for b in range(b0, b0 + nb):
                 fired[b] = 1 if _max_phi(PHI, b, N) >= 0.0 else 0
         if channel:
@@ -1109,7 +1112,7 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
                 good = _locate_and_step(b, tb[b], dt, fired[b] == 1, continuous, X, Xn, K, Xs,
                                         ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
                                         tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
-                                        fast, batch, scr, fast_on, callback)
+                                        fast, batch, scr, fast_on, callback, cand, Kn)
             elif good and channel and CF[o_tn, b] <= tb[b] + dt + ttol:
                 deliver_due(b, tb[b] + dt + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
             if not good:
@@ -1143,6 +1146,13 @@ def advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, te
             for r in range(S):
                 for b in range(b0, b0 + nb):
                     rec[k + 1, r, b] = X[r, b]
+
+
+advance_chunk = jit()(_advance_chunk)
+# The same function inlined into ``advance`` for one copy: there b0 = 0 and nb = 1 are
+# constants, so every loop over copies folds away (numba does not specialise a call on a literal
+# argument, so the plain call would run each of those loops' runtime checks once per substep).
+_advance_one = jit(inline="always")(_advance_chunk)
 
 
 @jit()
@@ -1180,10 +1190,11 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
     # generated batched step (any B), 0 = the generic rk4.
     if fast_on == 1 and B != 1:
         fast_on = 0
-    fast = _step_at(fast_addr)
-    batch = _batch_step_at(fast_addr)
     d = local_offsets(n, m, p)[8]
     scr = np.empty((block_offsets(N, n, m, d)[5] + Q.shape[0]) * BLOCK if fast_on == 2 else 0)
+    scratch = (Xn, K, Xs, W, ts, tb, scr)
+    fast = _step_at(fast_addr)
+    batch = _batch_step_at(fast_addr)
     X, H, Q, kstep, status, force = (_borrowed(X), _borrowed(H), _borrowed(Q), _borrowed(kstep),
                                      _borrowed(status), _borrowed(force))
     dims, terms, trig, bcount, acc = (_borrowed(dims), _borrowed(terms), _borrowed(trig),
@@ -1197,15 +1208,13 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
            _borrowed(net[12]), _borrowed(net[13]), _borrowed(net[14]), _borrowed(net[15]),
            _borrowed(net[16]), _borrowed(net[17]))
     if B == 1:
-        # A literal width of 1 lets the compiler drop the inner loops over copies (and their
-        # aliasing checks), which otherwise dominate a single copy's cost.
-        advance_chunk(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
-                      K, Xs, W, ts, tb, fast, batch, scr, fast_on, callback)
+        _advance_one(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
+                     scratch, fast, batch, fast_on, callback)
     else:
         advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, Xn,
-                      K, Xs, W, ts, tb, fast, batch, scr, fast_on, callback)
+                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
+                      scratch, fast, batch, fast_on, callback)
 
 
 @jit(parallel=True)
