@@ -208,8 +208,15 @@ def test_compiling_waits_until_it_pays(monkeypatch, tmp_path):
     net = navenv.scenarios.paper(U.Bias(0.125))
     assert _codegen.step_function(net, 10) is None
     assert not list(tmp_path.rglob("step_*.py"))
+    # A step left by another kernel source, with numba's cache of it: pruned by a new compile.
+    steps = tmp_path / "steps"
+    (steps / "__pycache__").mkdir(parents=True)
+    for name in ("step_0ld.py", "step_0ld.ok", "__pycache__/step_0ld.step-1.py311.nbi"):
+        (steps / name).write_text("# Generated\n# kernel source sha256 0123\n")
     fn = _codegen.step_function(net, _codegen.AMORTISE_SUBSTEPS)
     assert fn is not None
+    assert not list(steps.rglob("step_0ld*"))
+    assert len(list(steps.glob("step_*.ok"))) == 1
     assert _codegen.step_function(net, 0) is fn
     # The batched step counts copy-substeps, separately.
     assert _codegen.step_function(net, _codegen.AMORTISE_SUBSTEPS, batched=True) is None
