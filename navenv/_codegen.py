@@ -29,6 +29,7 @@ import pathlib
 import sys
 import tempfile
 import threading
+import time
 import warnings
 
 from navenv import _kernel
@@ -63,21 +64,31 @@ def _kernel_sha() -> str:
     return hashlib.sha256(pathlib.Path(_kernel.__file__).read_bytes()).hexdigest()
 
 
+# Steps of another kernel source unused for this long are deleted (another installed version
+# sharing the folder keeps its own while it is in use: loading a step touches its marker).
+PRUNE_AFTER_S = 7 * 24 * 3600
+
+
 def _prune(folder: pathlib.Path) -> None:
-    """Delete the steps (and numba's cache of them) generated for another kernel source: they
-    can never be loaded again, and a few hundred KB each add up."""
-    current = _KERNEL_TAG + _kernel_sha()
+    """Delete the steps (and numba's cache of them in ``folder/__pycache__``) generated for
+    another kernel source and unused for ``PRUNE_AFTER_S``: a few hundred KB each add up. Best
+    effort: any error leaves the rest."""
+    current = (_KERNEL_TAG + _kernel_sha()).encode()
+    now = time.time()
     for path in folder.glob("step_*.py"):
         try:
-            with path.open() as f:
+            with path.open("rb") as f:
                 f.readline()
                 if f.readline().strip() == current:
                     continue
-            for stale in [path, path.with_suffix(".ok"),
-                          *(folder / "__pycache__").glob(f"{path.stem}.*")]:
+            marker = path.with_suffix(".ok")
+            used = marker.stat().st_mtime if marker.exists() else path.stat().st_mtime
+            if now - used < PRUNE_AFTER_S:
+                continue
+            for stale in [path, marker, *(folder / "__pycache__").glob(f"{path.stem}.*")]:
                 stale.unlink(missing_ok=True)
-        except OSError:
-            pass  # another process may be pruning too
+        except Exception:  # another process may be pruning too
+            continue
 
 
 def _lit(v) -> str:
@@ -340,12 +351,14 @@ def step_function(network, substeps: int = 0, *, force: bool = False, batched: b
     if not isinstance(memos, dict):
         memos = {}
         object.__setattr__(network, "_navenv_step_key", memos)
-    memo = memos.get(batched)
+    # Keyed by the kernel source too: a network pickled under another kernel regenerates.
+    slot = (batched, _kernel_sha())
+    memo = memos.get(slot)
     if memo is None:
         rows = network.N * network.local_size
         limit = MAX_BATCH_ROWS if batched else MAX_ROWS
-        memo = memos[batched] = ((*_key(network, batched), rows) if rows <= limit
-                                 else (None, None, rows))
+        memo = memos[slot] = ((*_key(network, batched), rows) if rows <= limit
+                              else (None, None, rows))
     key, source, rows = memo
     if key is None or key in _failed:
         return None
@@ -380,8 +393,6 @@ def step_function(network, substeps: int = 0, *, force: bool = False, batched: b
                 os.replace(tmp, path)
             fn = _import(f"navenv_steps.step_{key}", path)
             path.with_suffix(".ok").touch()
-            if not ready:  # a new step: the time to forget those of other kernels
-                _prune(folder)
         except Exception as exc:  # any failure falls back to the generic kernel
             _failed.add(key)
             warnings.warn(f"navenv: the generated step could not be built ({exc!r}); using "
@@ -389,4 +400,6 @@ def step_function(network, substeps: int = 0, *, force: bool = False, batched: b
                           RuntimeWarning, stacklevel=3)
             return None
         _loaded[key] = fn
+        if not ready:  # a new step: the time to forget those of other kernels
+            _prune(folder)
         return fn

@@ -214,12 +214,13 @@ def advance(
         prep = args_memo[network] = [network.uncertainty.make_callback(N, network.n), (0, 0)]
     cb = prep[0]
     fast_args = prep[1]
-    if fast_args[1] == 0 and cb is None:
+    if fast_args[1] == 0 and cb is None and B > 0:
         # The network's generated step (navenv._codegen): kernel mode 1 for one copy, 2 for
         # a batch; same numbers as the generic kernel.
-        fast = _codegen.step_function(network, nsub * B, batched=B > 1)
+        batched = B != 1
+        fast = _codegen.step_function(network, nsub * B, batched=batched)
         if fast is not None:
-            fast_args = prep[1] = (fast.address, 1 if B == 1 else 2)
+            fast_args = prep[1] = (fast.address, 2 if batched else 1)
     if fast_args[1] and not (state.X.flags.c_contiguous and state.H.flags.c_contiguous
                              and state.Q.flags.c_contiguous):
         fast_args = (0, 0)  # the generated steps read C-ordered (rows, B) arrays

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -93,6 +94,7 @@ def _batch_run(monkeypatch, mode: str, net, trigger, B: int, nsub: int, channel=
     unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
     st = initial_state(net, x0, unc, trigger.params(N).size)
     set_trigger(st, trigger, N)
+    st.kstep[:] = np.arange(B) % 13  # copies at different times, as after the vector env's resets
     if channel is not None:
         attach_channel(st, net, navenv.channels.make_channel(channel), 1e-3, np.arange(B) + 1)
     advance(net, st, 0, 1e-3, trigger, force=np.ones((N, B), dtype=np.bool_))
@@ -108,11 +110,12 @@ def test_batched_step_is_bit_identical_on_the_paper_scenario(monkeypatch, unc, t
                                                              channel):
     net = navenv.scenarios.paper(unc)
     assert _codegen.step_function(net, force=True, batched=True) is not None
-    # 67 copies: a full block of _kernel.BLOCK and a partial one.
-    for threads in (1, 2):
-        fast = _batch_run(monkeypatch, "1", net, trigger, 67, 600, channel, threads)
-        slow = _batch_run(monkeypatch, "0", net, trigger, 67, 600, channel, threads)
-        assert fast[3].sum() > 67 or isinstance(trigger, T.Never)
+    # 67 copies: a full block of _kernel.BLOCK and a partial one; threaded, 131 copies: a full
+    # and a partial block per thread.
+    for threads, B in ((1, 67), (2, 131)):
+        fast = _batch_run(monkeypatch, "1", net, trigger, B, 600, channel, threads)
+        slow = _batch_run(monkeypatch, "0", net, trigger, B, 600, channel, threads)
+        assert fast[3].sum() > B or isinstance(trigger, T.Never)
         for a, b in zip(fast, slow, strict=True):
             np.testing.assert_array_equal(a, b)
 
@@ -192,6 +195,19 @@ def test_a_one_ulp_change_in_the_generated_step_is_detected(monkeypatch, x0_pape
     assert not np.array_equal(a[0], b[0])
 
 
+def test_an_empty_batch_runs_without_a_generated_step(monkeypatch):
+    # B = 0 is neither one copy nor a batch: no step is asked for (it once took the one-copy
+    # step's address for the batched one).
+    net = navenv.scenarios.paper()
+    _codegen.step_function(net, force=True)
+    monkeypatch.setenv("NAVENV_SPECIALISE", "1")
+    st = initial_state(net, np.zeros((0, 4, 1)), np.zeros((0, net.packed.n_unc_params)), 0)
+    set_trigger(st, T.Never(), 4)
+    c, _, _ = advance(net, st, 10, 1e-3, T.Never())
+    assert st.X.shape == (24, 0) and c.bcount.shape == (4, 0)
+    assert st._args[net][1] == (0, 0)
+
+
 def test_fast_path_is_off_for_large_networks_and_on_request(monkeypatch):
     big = navenv.scenarios.consensus(_codegen.MAX_ROWS // 6 + 1)
     assert _codegen.step_function(big, force=True) is None
@@ -208,15 +224,22 @@ def test_compiling_waits_until_it_pays(monkeypatch, tmp_path):
     net = navenv.scenarios.paper(U.Bias(0.125))
     assert _codegen.step_function(net, 10) is None
     assert not list(tmp_path.rglob("step_*.py"))
-    # A step left by another kernel source, with numba's cache of it: pruned by a new compile.
+    # Steps left by another kernel source, with numba's cache of them: a new compile prunes
+    # the one unused for a while and keeps the recent one (another version in use).
     steps = tmp_path / "steps"
     (steps / "__pycache__").mkdir(parents=True)
-    for name in ("step_0ld.py", "step_0ld.ok", "__pycache__/step_0ld.step-1.py311.nbi"):
-        (steps / name).write_text("# Generated\n# kernel source sha256 0123\n")
+    old = time.time() - _codegen.PRUNE_AFTER_S - 60
+    for stem in ("step_0ld", "step_recent"):
+        for name in (f"{stem}.py", f"{stem}.ok", f"__pycache__/{stem}.step-1.py311.nbi"):
+            (steps / name).write_text("# Generated\n# kernel source sha256 0123\n")
+            if stem == "step_0ld":
+                os.utime(steps / name, (old, old))
+    (steps / "step_garbled.py").write_bytes(b"\xff\xfe\n\xff\n")  # unreadable: left alone
     fn = _codegen.step_function(net, _codegen.AMORTISE_SUBSTEPS)
     assert fn is not None
     assert not list(steps.rglob("step_0ld*"))
-    assert len(list(steps.glob("step_*.ok"))) == 1
+    assert len(list(steps.rglob("step_recent*"))) == 3
+    assert len(list(steps.glob("step_*.ok"))) == 2
     assert _codegen.step_function(net, 0) is fn
     # The batched step counts copy-substeps, separately.
     assert _codegen.step_function(net, _codegen.AMORTISE_SUBSTEPS, batched=True) is None
