@@ -123,36 +123,18 @@ def generate(network, batched: bool = False) -> str:
     has_unc = pk.terms.shape[0] > 0
     out: list[str] = []
     ind = "            " if batched else "    "
+    def cell(array: str, offset: int, column: str):
+        # The source of one entry: row offset + r of ``array`` (in column ``column``).
+        return lambda r: f"{array}[{offset + r}{column}]"
+
     if batched:
         oX, oH, oT, oW, oO, oQ = (int(v) for v in _kernel.block_offsets(N, n, m, d))
-
-        def held(r):
-            return f"SCR[{oH + r}, j]"
-
-        def work(r):
-            return f"WB[{r}, j]"
-
-        def load(r):
-            return f"SCR[{oX + r}, j]"
-
-        def store(r):
-            return f"SCR[{oO + r}, j]"
-
+        held, work, load, store = (cell("SCR", oH, ", j"), cell("WB", 0, ", j"),
+                                   cell("SCR", oX, ", j"), cell("SCR", oO, ", j"))
         unc_call = "uncertainty(WB, QB, j)"
     else:
-
-        def held(r):
-            return f"H[{o_cv + r}]"
-
-        def work(r):
-            return f"W[{r}, 0]"
-
-        def load(r):
-            return f"X[{r}]"
-
-        def store(r):
-            return f"XO[{r}]"
-
+        held, work, load, store = (cell("H", o_cv, ""), cell("W", 0, ", 0"), cell("X", 0, ""),
+                                   cell("XO", 0, ""))
         unc_call = "uncertainty(W, Q)"
 
     def emit(line: str) -> None:
@@ -208,7 +190,7 @@ def generate(network, batched: bool = False) -> str:
     if has_unc:
         # The uncertainty is the kernel's own function, inlined with this network's tables as
         # constants (which lets the compiler drop its dispatch over term kinds).
-        col, first = ("b", "b") if batched else ("", "0")
+        args, first = ("W, Q, b", "b") if batched else ("W, Q", "0")
         head(f"TERMS = {_ints(pk.terms)}.reshape({pk.terms.shape[0]}, 4)")
         head(f"DIMS = {_ints(pk.dims)}")
         head(f"INDPTR = {_ints(indptr)}")
@@ -217,7 +199,7 @@ def generate(network, batched: bool = False) -> str:
         head("")
         head("")
         head("@njit(cache=True)" if not batched else "@njit(inline=\"always\")")
-        head(f"def uncertainty(W, Q{', ' + col if col else ''}):")
+        head(f"def uncertainty({args}):")
         head(f"    compiled.uncertainty(W[{nm + N * n}], W[:{nm}], W, {nm}, Q, TERMS, DIMS, "
              f"INDPTR, SRC, WEIGHT, {first}, 1, None)")
     head("")
@@ -252,7 +234,6 @@ def generate(network, batched: bool = False) -> str:
         head("        for j in range(nk):")
         head(f"            SCR[{oT}, j] = T[k0 + j]")
         head("        for j in range(nk):")
-        t_first = f"t0 = SCR[{oT}, j]"
     else:
         head("def step(t0, h, xp, xop, hp, qp, q_rows, wp, tp, dp, ip, sp, gp):")
         head(f"    X = carray(xp, ({S},))")
@@ -262,11 +243,10 @@ def generate(network, batched: bool = False) -> str:
             # The kernel's table starts the uncertainty's rows of Q after the trigger's.
             head("    Q = carray(qp, (q_rows, 1))[carray(tp, (4,))[1]:]")
             head(f"    W = carray(wp, ({nm + N * n + 1}, 1))")
-        t_first = None
     for r in range(S):
         emit(f"x{r} = {load(r)}")
-    if t_first:
-        emit(t_first)
+    if batched:
+        emit(f"t0 = SCR[{oT}, j]")
     emit("t = t0")
     rhs("x", "ka")
     for s, (prev, kv) in enumerate((("ka", "kb"), ("kb", "kc"), ("kc", "kd")), start=1):

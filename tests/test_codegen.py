@@ -30,20 +30,21 @@ from navenv.simulator import advance, attach_channel, initial_state, set_trigger
 GRAPH = Graph.from_edges([(0, 1), (1, 2), (2, 3), (3, 0)], 4, weights=[0.5, 1.5, 2.0, 1.0])
 
 
-def _general_network() -> navenv.Network:
-    # n = 3, m = 2, p = 2, a weighted graph and three kinds of uncertainty term.
-    rng = np.random.default_rng(1)
-    n, m, N = 3, 2, 4
+def _general_network(n=3, m=2, p=2, graph=GRAPH, omega=(10.0, 20.0, 30.0, 40.0), seed=1,
+                     model_seed=0, name="general") -> navenv.Network:
+    # A random linear algorithm on ``graph`` and three kinds of uncertainty term.
+    rng = np.random.default_rng(seed)
+    N = graph.num_nodes
     alg = LinearAlgorithm(
-        p=2, Fn=rng.normal(size=(N, n, m)), f0=rng.normal(size=(N, n)),
+        p=p, Fn=rng.normal(size=(N, n, m)), f0=rng.normal(size=(N, n)),
         Hy=rng.normal(size=(m, m)), Ho=rng.normal(size=(m, m)), Hn=rng.normal(size=(m, m)),
-        Hz=rng.normal(size=(m, 2)), h0=rng.normal(size=m), Gz=-np.eye(2),
-        Gy=rng.normal(size=(2, m)), Go=rng.normal(size=(2, m)), Gn=rng.normal(size=(2, m)),
-        g0=rng.normal(size=2),
+        Hz=rng.normal(size=(m, p)), h0=rng.normal(size=m), Gz=-np.eye(p),
+        Gy=rng.normal(size=(p, m)), Go=rng.normal(size=(p, m)), Gn=rng.normal(size=(p, m)),
+        g0=rng.normal(size=p),
     )  # fmt: skip
     unc = U.Sinusoid(0.3, 2.0, 0.1) + U.Linear(0.05) + U.Coupling(0.1, "tanh", relative=True)
-    return navenv.Network(models=AgentModel.random(3, 2, seed=0), graph=GRAPH, algorithm=alg,
-                          uncertainty=unc, omega=[10.0, 20.0, 30.0, 40.0], name="general")
+    return navenv.Network(models=AgentModel.random(n, m, seed=model_seed), graph=graph,
+                          algorithm=alg, uncertainty=unc, omega=list(omega), name=name)
 
 
 def _run(monkeypatch, mode: str, net, trigger, x0, t_final, channel=None):
@@ -131,19 +132,8 @@ def test_generated_step_is_bit_identical_on_a_general_network(monkeypatch):
 
 def test_batched_step_is_bit_identical_on_a_general_network(monkeypatch):
     # n = 2, m = 2, p = 1 on two agents: every kind of row within the batched step's size limit.
-    rng = np.random.default_rng(2)
-    n, m, N = 2, 2, 2
-    alg = LinearAlgorithm(
-        p=1, Fn=rng.normal(size=(N, n, m)), f0=rng.normal(size=(N, n)),
-        Hy=rng.normal(size=(m, m)), Ho=rng.normal(size=(m, m)), Hn=rng.normal(size=(m, m)),
-        Hz=rng.normal(size=(m, 1)), h0=rng.normal(size=m), Gz=-np.eye(1),
-        Gy=rng.normal(size=(1, m)), Go=rng.normal(size=(1, m)), Gn=rng.normal(size=(1, m)),
-        g0=rng.normal(size=1),
-    )  # fmt: skip
-    unc = U.Sinusoid(0.3, 2.0, 0.1) + U.Linear(0.05) + U.Coupling(0.1, "tanh", relative=True)
-    graph = Graph.from_edges([(0, 1)], 2, weights=[0.7])
-    net = navenv.Network(models=AgentModel.random(n, m, seed=3), graph=graph,
-                         algorithm=alg, uncertainty=unc, omega=[10.0, 25.0], name="small")
+    net = _general_network(n=2, m=2, p=1, graph=Graph.from_edges([(0, 1)], 2, weights=[0.7]),
+                           omega=(10.0, 25.0), seed=2, model_seed=3, name="small")
     assert _codegen.step_function(net, force=True, batched=True) is not None
     fast = _batch_run(monkeypatch, "1", net, T.Event(0.05), 70, 200)
     slow = _batch_run(monkeypatch, "0", net, T.Event(0.05), 70, 200)
