@@ -106,11 +106,19 @@ def row_env_api(s: Settings) -> RowResult:
         count = calibrate(lambda n, probe=probe: probe(n), s.target_s)
         cases[name] = _env_case(env, pool, count)
         cases[name].count = count
+    # The physics alone: one integrator call per decision period, no env around it.
+    probe = _kernel_case(envs["ncs broadcast"][0], 0)
+    count = calibrate(lambda n: probe(n), s.target_s)
+    cases["kernel"] = _kernel_case(envs["ncs broadcast"][0], count)
+    cases["kernel"].count = count
     best = best_of(cases, s.repeats)
     rate = {name: cases[name].count / best[name] for name in cases}
     res = RowResult()
     for mode in ("threshold", "broadcast"):
         ours = rate[f"ncs {mode}"]
+        bare = rate[f"bare ({mode} spaces)"]
+        # An env that added nothing to the bare env's dict work but the integrator call.
+        ceiling = (1 / bare) / (1 / bare + 1 / rate["kernel"])
         res.entries.append(Entry(
             "env_api", f"ncs_v0 {mode} (paper, N=4) vs MPE2", ours=ours, unit="steps/s",
             peer="MPE2 simple_spread_v3 N=3", peer_value=rate["mpe2 simple_spread_v3 N=3"],
@@ -119,16 +127,45 @@ def row_env_api(s: Settings) -> RowResult:
         res.entries.append(Entry(
             "env_api", f"ncs_v0 {mode} (paper, N=4) vs bare env", ours=ours, unit="steps/s",
             peer=f"bare ParallelEnv ({mode} spaces, obs = zeros)",
-            peer_value=rate[f"bare ({mode} spaces)"], target=">= 0.5x", target_ratio=0.5,
-            ratio_label="ours/peer",
+            peer_value=bare, target=">= 0.5x", target_ratio=0.5,
+            ratio_label="ours/peer", ceiling=ceiling,
+            note=f"ceiling {ceiling:.2f}x: bare step + the integrator call alone "
+                 f"({1e6 / rate['kernel']:.3g} us per decision period)",
         ))  # fmt: skip
     res.data = {"steps_per_s": rate, "steps_per_repeat": {k: c.count for k, c in cases.items()}}
     res.notes.append(
         "One step = one ParallelEnv.step of every agent; actions are pre-drawn valid random "
         "actions (threshold: uniform in [-1, 1]; broadcast: 0/1 with p = 1/2), resets at the "
-        "end of each episode are inside the timed loop (ncs_v0: 200 steps, MPE2: 25)."
+        "end of each episode are inside the timed loop (ncs_v0: 200 steps, MPE2: 25). "
+        "The bare rows' ceiling is the ratio an env would reach that did the bare env's dict "
+        "work plus only the integrator call for one decision period (navenv.simulator.advance, "
+        "50 substeps of the paper scenario, Never, one copy, timed in the same rounds): the "
+        "0.5x target is out of reach when the ceiling is below it."
     )
     return res
+
+
+def _kernel_case(env, count: int):
+    """A case for :func:`best_of`: ``count`` integrator calls of one decision period each on a
+    copy of ``env``'s state, without the env (the physics an env step cannot avoid)."""
+    import copy
+
+    from navenv.simulator import advance
+    from navenv.triggers import Never
+
+    core = env.core
+    net, cfg = core.network, core.cfg
+    state = copy.deepcopy(core.state)
+    trigger = Never()
+
+    def run(n: int = count) -> float:
+        def go():
+            for _ in range(n):
+                advance(net, state, cfg.substeps_per_decision, cfg.substep, trigger)
+
+        return timed(go)
+
+    return run
 
 
 # ------------------------------------------------------------------------------------------
@@ -350,6 +387,11 @@ def row_scale(s: Settings, out_dir: Path | None = None) -> RowResult:
                     * 1e9,
                 "event_extra_us_per_broadcast":
                     extra / ev["broadcasts"] * 1e6 if ev["broadcasts"] else None,
+                # The same in units of a whole Never substep of this network: exact event
+                # semantics on one step size cannot go below one whole-copy step per instant.
+                "broadcast_in_substeps":
+                    extra / ev["broadcasts"] / (nv["seconds"] / nv["substeps"])
+                    if ev["broadcasts"] else None,
             })  # fmt: skip
     res = RowResult()
     for graph in graphs:
@@ -372,7 +414,12 @@ def row_scale(s: Settings, out_dir: Path | None = None) -> RowResult:
         "one at a time once a substep costs over 0.2 ms; the substeps actually run are in the "
         "scale table; Never runs 50 in --quick). "
         "'extra us per broadcast' is the Event run's time minus the Never run's pace, divided "
-        "by the broadcasts: what locating and applying one broadcast costs. "
+        "by the broadcasts: what locating and applying one broadcast costs; 'in substeps' is "
+        "that cost over the Never run's cost of a whole substep. Each located instant steps the "
+        "whole copy once (every agent's RK4 step is split there: the plant's input jumps at a "
+        "broadcast), so a broadcast costs at least about one substep and the cost per "
+        "agent-substep grows with the broadcasts per substep, i.e. with N at a fixed "
+        "per-agent rate. "
         "grid at N = 1000 is 25 x 40. "
         "Networks are built once per navenv source version and then loaded from a pickle "
         f"cache ({_cache_dir()}); build_s is the time of that build."

@@ -106,8 +106,8 @@ def render_markdown(report: dict) -> str:
         lines += ["", "## Scale (B = 1, cost per agent-substep)", ""]
         lines.append("| graph | N | links | Event(0.2) ns/agent-substep | substeps run | "
                      "broadcasts | Event(0.2) ns/(agent+link)-substep | Never ns/agent-substep "
-                     "| extra us per broadcast | build s |")  # fmt: skip
-        lines.append("|---|---|---|---|---|---|---|---|---|---|")
+                     "| extra us per broadcast | in substeps | build s |")  # fmt: skip
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
         for r in scale["data"]["table"]:
             ev, nv = r["event"], r["never"]
             built = _fmt(r["build_s"]) + (" (cached)" if r["build_cached"] else "")
@@ -116,7 +116,8 @@ def render_markdown(report: dict) -> str:
                 f"| {ev['substeps']} | {ev['broadcasts']} "
                 f"| {_fmt(r['event_ns_per_agent_plus_link_substep'])} "
                 f"| {_fmt(nv['ns_per_agent_substep'])} "
-                f"| {_fmt(r['event_extra_us_per_broadcast'])} | {built} |"
+                f"| {_fmt(r['event_extra_us_per_broadcast'])} "
+                f"| {_fmt(r.get('broadcast_in_substeps'))} | {built} |"
             )
         if scale["data"].get("plot"):
             lines += ["", "![scale](scale.png)"]

@@ -419,10 +419,12 @@ def _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G):
 
 
 @jit(inline="always")
-def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
+def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agents, na):
     """PHI[i, b] = trigger function of agent i for copy b at time tt[b]; fires when >= 0.
 
-    Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy).
+    Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy), for
+    the agents ``agents[:na]`` (every rule but the centralized one is local: the locator asks
+    only for the agents that can cross; the centralized rule always sets every agent's row).
     ``G`` is scratch of shape (3, B). Inlined where it is used: a call passes its arguments (the
     18 arrays of ``net`` among them) by value, ~120 ns for one copy, more than the check.
     """
@@ -433,11 +435,13 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
     kind = trig[0]
     qo = trig[1]
     if kind == TRIG_NONE:
-        for i in range(N):
+        for j in range(na):
+            i = agents[j]
             for b in range(b0, b0 + nb):
                 PHI[i, b] = -1.0
     elif kind == TRIG_PERIODIC:
-        for i in range(N):
+        for j in range(na):
+            i = agents[j]
             for b in range(b0, b0 + nb):
                 # Due at the next multiple of the period after the last broadcast, so that
                 # rounding of the located instants never accumulates.
@@ -445,12 +449,14 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
                 due = (math.floor(H[o_tl + i, b] / T + 0.5) + 1.0) * T
                 PHI[i, b] = tt[b] - due + TIME_TOL_REL * dt
     elif kind == TRIG_EVENT:
-        for i in range(N):
+        for j in range(na):
+            i = agents[j]
             _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
             for b in range(b0, b0 + nb):
                 PHI[i, b] = G[0, b] - Q[qo + i, b]
     elif kind == TRIG_DECAYING:
-        for i in range(N):
+        for j in range(na):
+            i = agents[j]
             _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
             for b in range(b0, b0 + nb):
                 c0 = Q[qo + 3 * i, b]
@@ -458,7 +464,8 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G):
                 al = Q[qo + 3 * i + 2, b]
                 PHI[i, b] = G[0, b] - (c0 + c1 * math.exp(-al * tt[b]))
     elif kind == TRIG_STATE:
-        for i in range(N):
+        for j in range(na):
+            i = agents[j]
             # ||(Lap yhat)_i||_inf = ||d_i yhat_i - sum_j a_ij yhat_j||_inf, from held values.
             deg = 0.0
             for e in range(indptr[i], indptr[i + 1]):
@@ -796,15 +803,6 @@ def _record_event(ev, ev_count, t, i, b, link, t_send, V, vrow):
 
 
 @jit()
-def _max_phi(PHI, b, N):
-    g = PHI[0, b]
-    for i in range(1, N):
-        if PHI[i, b] > g:
-            g = PHI[i, b]
-    return g
-
-
-@jit()
 def _send(i, b, t, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI):
     broadcast(i, b, t, X, H, net, dims, chan, CF, CI, ev, ev_count)
     bcount[i, b] += 1
@@ -820,17 +818,27 @@ def _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI):
 
 
 @jit()
-def _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt):
+def _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, na):
+    # The largest trigger function of agents[:na] in copy b at time t.
     tt[b] = t
-    trigger_phi(tt, X, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G)
-    return _max_phi(PHI, b, dims[0])
+    trigger_phi(tt, X, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G, agents, na)
+    return _max_over(PHI, b, agents, na)
 
 
 @jit()
-def _lower_bound(arr, v):
-    # First index q with arr[q] >= v (arr sorted ascending).
-    lo = 0
-    hi = arr.shape[0]
+def _lower_bound(arr, v, lo):
+    # First index q >= lo with arr[q] >= v (arr sorted ascending, and lo not past the answer):
+    # a gallop from lo, then bisection, so that a sweep over agents in order costs O(log gap)
+    # per agent rather than O(log size).
+    size = arr.shape[0]
+    hi = lo
+    step = 1
+    while hi < size and arr[hi] < v:
+        lo = hi + 1
+        hi += step
+        step *= 2
+    if hi > size:
+        hi = size
     while lo < hi:
         mid = (lo + hi) // 2
         if arr[mid] < v:
@@ -841,8 +849,11 @@ def _lower_bound(arr, v):
 
 
 @jit(inline="always")
-def _navigator_step(i, b, s, X, Xn, H, net, dims, Kn):
+def _navigator_step(i, b, s, X, Xn, H, net, dims, Kn, q):
     """Xn[navigator rows of agent i, b] = one RK4 step of size s of agent i's navigator alone.
+
+    Its nonzeros of M are searched from index ``q`` (0, or what this returned for an earlier
+    agent); returns the index past them.
 
     The navigator's derivative (x_s, z_s) depends only on its own states and the held
     broadcasts (``cvec``), and ``navenv.dynamics`` puts no other term on its rows, so this is
@@ -854,8 +865,8 @@ def _navigator_step(i, b, s, X, Xn, H, net, dims, Kn):
     o_cv = held_offsets(N, m, d)[3]
     r0 = i * d + local_offsets(n, m, p)[2]
     w = n + p
-    q0 = _lower_bound(M_row, r0)
-    q1 = _lower_bound(M_row, r0 + w)
+    q0 = _lower_bound(M_row, r0, q)
+    q1 = _lower_bound(M_row, r0 + w, q0)
     for r in range(w):
         Kn[4, r] = X[r0 + r, b]
     for st in range(4):
@@ -870,27 +881,45 @@ def _navigator_step(i, b, s, X, Xn, H, net, dims, Kn):
     h6 = s / 6.0
     for r in range(w):
         Xn[r0 + r, b] = X[r0 + r, b] + h6 * (Kn[0, r] + 2.0 * Kn[1, r] + 2.0 * Kn[2, r] + Kn[3, r])
+    return q1
 
 
 @jit()
-def _candidates_max(PHI, b, cand, nc):
-    g = PHI[cand[0], b]
-    for j in range(1, nc):
-        if PHI[cand[j], b] > g:
-            g = PHI[cand[j], b]
+def _max_over(PHI, b, agents, na):
+    # max of PHI[agents[:na], b] (na >= 1), NaN where the first is NaN, as the kernel has always
+    # taken it.
+    g = PHI[agents[0], b]
+    for j in range(1, na):
+        if PHI[agents[j], b] > g:
+            g = PHI[agents[j], b]
     return g
+
+
+@jit(inline="always")
+def _navigators_step(b, s, X, Xn, H, net, dims, agents, na, Kn):
+    # _navigator_step for agents[:na] (ascending) of copy b.
+    q = 0
+    for j in range(na):
+        q = _navigator_step(agents[j], b, s, X, Xn, H, net, dims, Kn, q)
 
 
 @jit()
 def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
                      terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count, xmax, ok, chan, CF,
-                     CI, fast, batch, scr, fast_on, callback, cand, Kn):
+                     CI, fast, batch, scr, fast_on, callback, cand, every, Kn):
     """Advance copy b over one substep [t0, t0 + dt] in pieces: each event inside it is located
     and fired exactly, and the substep is split at each packet arrival.
 
     ``have_full``: on entry Xn[:, b] holds the full step from X[:, b]. ``continuous``: the
     trigger is checked inside the substep. Returns False when the state diverged (X[:, b] then
-    holds the last finite state). ``cand`` (N) and ``Kn`` (5, n + p) are scratch."""
+    holds the last finite state). ``cand`` (N) is scratch, ``every`` = arange(N), ``Kn``
+    (5, n + p) scratch.
+
+    The trigger reads only the navigators (and the held values), whose rows of a whole-copy
+    step are those of ``_navigator_step`` bit for bit: after an event the rest of the substep is
+    searched with the navigators alone, and the whole copy is stepped only to the next event or
+    to the end, so k events cost k + 1 whole-copy steps (a look-ahead whole step per event would
+    cost 2k + 1: at N = 10^4 a whole step is the whole cost of an event)."""
     N = dims[0]
     channel = CF.shape[0] > 0
     o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
@@ -898,6 +927,10 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     t_end = t0 + dt
     tol = EVENT_TOL_REL * dt
     ttol = TIME_TOL_REL * dt
+    # Every rule but the periodic one reads the navigators; every rule but the centralized one
+    # is local (an agent's function depends on its own navigator and held values only).
+    reads_x = trig[0] != TRIG_PERIODIC
+    local = trig[0] != TRIG_CENTRAL
     full = have_full
     for _piece in range(1000000):
         if channel and CF[o_tn, b] <= t + ttol:
@@ -908,47 +941,52 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             break
         if channel and CF[o_tn, b] < t_end - ttol:
             h = CF[o_tn, b] - t
-        if not full:
-            tb[b] = t
-            if fast_on == 1:
-                # The generated step of this network (navenv._codegen): rk4's numbers. Called
-                # here, not through a helper, so that no array changes hands (refcounts).
-                fast(t, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
-                     terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
-            elif fast_on == 2:
-                batch(tb.ctypes, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
-                      X.shape[1], terms.ctypes, scr.ctypes, b, 1)
-            else:
-                rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
-            _finite(Xn, xmax, b, 1, ok)
-            if not ok[b]:
-                return False
-        full = False
         gc = -1.0
         if continuous:
-            gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+            if not full and reads_x:
+                _navigators_step(b, h, X, Xn, H, net, dims, every, N, Kn)
+            gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
+            if gc != gc:
+                return False  # only a non-finite navigator makes a trigger function NaN
         if gc < 0.0:
+            if not full:
+                tb[b] = t
+                if fast_on == 1:
+                    # The generated step of this network (navenv._codegen): rk4's numbers.
+                    # Called here, not through a helper, so that no array changes hands
+                    # (refcounts).
+                    fast(t, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
+                         terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes,
+                         net[11].ctypes)
+                elif fast_on == 2:
+                    batch(tb.ctypes, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
+                          X.shape[1], terms.ctypes, scr.ctypes, b, 1)
+                else:
+                    rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+                _finite(Xn, xmax, b, 1, ok)
+                if not ok[b]:
+                    return False
             for r in range(X.shape[0]):
                 X[r, b] = Xn[r, b]
             t = t + h
+            full = False
             if t >= t_end - tol:
                 break
             continue
-        # Illinois (modified regula falsi) on g(tau) = max_i phi_i(RK4(X, tau)), g(0) < 0. Every
-        # trigger but the centralized one is local: only the agents whose phi >= 0 at t + h can
-        # cross, and their navigators alone decide where (integrated without the rest).
-        local = trig[0] != TRIG_CENTRAL
-        nc = 0
+        full = False
+        # Illinois (modified regula falsi) on g(tau) = max_i phi_i(navigators at t + tau),
+        # g(0) < 0, with the navigators integrated alone. A local rule: only the agents whose
+        # phi >= 0 at t + h can cross, and only their navigators decide where.
+        nc = N
+        agents = every
         if local:
+            nc = 0
             for i in range(N):
                 if PHI[i, b] >= 0.0:
                     cand[nc] = i
                     nc += 1
-            tt[b] = t
-            trigger_phi(tt, X, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G)
-            ga = _candidates_max(PHI, b, cand, nc)
-        else:
-            ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+            agents = cand
+        ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, nc)
         a = 0.0
         c = h
         side = 0
@@ -958,27 +996,12 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             s = a - ga * (c - a) / (gc - ga)
             if not (s > a and s < c):
                 s = 0.5 * (a + c)
-            if local:
-                # Only the candidates' rows of Xn are meaningful here (none for a time rule).
-                if trig[0] != TRIG_PERIODIC:
-                    for j in range(nc):
-                        _navigator_step(cand[j], b, s, X, Xn, H, net, dims, Kn)
-                tt[b] = t + s
-                trigger_phi(tt, Xn, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI,
-                                    G)
-                gs = _candidates_max(PHI, b, cand, nc)
-            else:
-                tb[b] = t
-                if fast_on == 1:
-                    fast(t, s, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
-                         terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes,
-                         net[11].ctypes)
-                elif fast_on == 2:
-                    batch(tb.ctypes, s, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
-                          X.shape[1], terms.ctypes, scr.ctypes, b, 1)
-                else:
-                    rk4(tb, s, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
-                gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+            # Only the agents' navigator rows of Xn are meaningful here (none for a time rule).
+            if reads_x:
+                _navigators_step(b, s, X, Xn, H, net, dims, agents, nc, Kn)
+            tt[b] = t + s
+            trigger_phi(tt, Xn, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G, agents, nc)
+            gs = _max_over(PHI, b, agents, nc)
             if gs >= 0.0:
                 c = s
                 gc = gs
@@ -1007,7 +1030,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
         for r in range(X.shape[0]):
             X[r, b] = Xn[r, b]
         t = t + c
-        best = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+        best = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
         if best < 0.0:
             # Rounding put the located instant a hair before the crossing: fire the closest.
             for i in range(N):
@@ -1048,6 +1071,7 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
     stepped = np.zeros(B, dtype=np.int64)
     take = np.zeros(B, dtype=np.bool_)
     cand = np.empty(N, dtype=np.int64)  # the event locator's scratch
+    every = np.arange(N)
     Kn = np.empty((5, dims[1] + dims[3]))
     # Broadcasts requested at the start of the call (t = 0, or the env's broadcast actions).
     for b in range(b0, b0 + nb):
@@ -1087,9 +1111,9 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
         if continuous:
             for b in range(b0, b0 + nb):
                 tt[b] = tb[b] + dt
-            trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G)
+            trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, every, N)
             for b in range(b0, b0 + nb):
-                fired[b] = 1 if _max_phi(PHI, b, N) >= 0.0 else 0
+                fired[b] = 1 if _max_over(PHI, b, every, N) >= 0.0 else 0
         if channel:
             # A packet arriving inside the substep changes the held values there: the full
             # step is not valid for that copy.
@@ -1112,7 +1136,7 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
                 good = _locate_and_step(b, tb[b], dt, fired[b] == 1, continuous, X, Xn, K, Xs,
                                         ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
                                         tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
-                                        fast, batch, scr, fast_on, callback, cand, Kn)
+                                        fast, batch, scr, fast_on, callback, cand, every, Kn)
             elif good and channel and CF[o_tn, b] <= tb[b] + dt + ttol:
                 deliver_due(b, tb[b] + dt + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
             if not good:
@@ -1122,7 +1146,7 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
             stepped[b] = 1
             if kind != TRIG_NONE and sample_every > 0 and kstep[b] % sample_every == 0:
                 t1 = kstep[b] * dt
-                _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt)
+                _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
                 _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
         _errors(X, b0, nb, dims, Cm, E, G)
         # Selects rather than branches, so that the loops over copies vectorise.

@@ -464,5 +464,15 @@ def test_navigator_rows_depend_only_on_the_navigator(name):
         assert not np.any((P_row >= rows.start) & (P_row < rows.stop))
         for b in range(B):
             alone = np.full((S, B), np.nan)
-            k._navigator_step(i, b, 0.003, X, alone, H, pk.net, pk.dims, np.empty((5, n + p)))
+            k._navigator_step(i, b, 0.003, X, alone, H, pk.net, pk.dims, np.empty((5, n + p)), 0)
             assert np.array_equal(alone[rows, b], full[rows, b])
+    # A sweep over agents in order (the locator's look-ahead), all of them and every other one,
+    # chains the search for each agent's nonzeros: the same rows again.
+    for agents in (np.arange(net.N), np.arange(0, net.N, 2)):
+        swept = np.full((S, B), np.nan)
+        for b in range(B):
+            k._navigators_step(b, 0.003, X, swept, H, pk.net, pk.dims, agents, len(agents),
+                               np.empty((5, n + p)))
+        for i in agents:
+            rows = slice(i * d + o, i * d + o + n + p)
+            assert np.array_equal(swept[rows], full[rows])
