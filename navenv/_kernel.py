@@ -910,7 +910,9 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     """Advance copy b over one substep [t0, t0 + dt] in pieces: each event inside it is located
     and fired exactly, and the substep is split at each packet arrival.
 
-    ``have_full``: on entry Xn[:, b] holds the full step from X[:, b]. ``continuous``: the
+    ``have_full``: on entry Xn[:, b] holds the full step of dt from X[:, b] (1), or only its
+    navigators' rows (2: ``_navigators_step``; the whole copy is not stepped), or nothing
+    (0). Either way the first piece sees the numbers of the full step. ``continuous``: the
     trigger is checked inside the substep. Returns False when the state diverged (X[:, b] then
     holds the last finite state). ``cand`` (N) is scratch, ``every`` = arange(N), ``Kn``
     (5, n + p) scratch.
@@ -935,7 +937,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     for _piece in range(1000000):
         if channel and CF[o_tn, b] <= t + ttol:
             deliver_due(b, t + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
-            full = False
+            full = 0
         h = t_end - t
         if h <= tol:
             break
@@ -943,13 +945,15 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             h = CF[o_tn, b] - t
         gc = -1.0
         if continuous:
-            if not full and reads_x:
+            if full == 0 and reads_x:
                 _navigators_step(b, h, X, Xn, H, net, dims, every, N, Kn)
             gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
             if gc != gc:
                 return False  # only a non-finite navigator makes a trigger function NaN
         if gc < 0.0:
-            if not full:
+            if full != 1:
+                if full == 2:
+                    h = dt  # the size of the full step whose navigators said no event
                 tb[b] = t
                 if fast_on == 1:
                     # The generated step of this network (navenv._codegen): rk4's numbers.
@@ -969,11 +973,11 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             for r in range(X.shape[0]):
                 X[r, b] = Xn[r, b]
             t = t + h
-            full = False
+            full = 0
             if t >= t_end - tol:
                 break
             continue
-        full = False
+        full = 0
         # Illinois (modified regula falsi) on g(tau) = max_i phi_i(navigators at t + tau),
         # g(0) < 0, with the navigators integrated alone. A local rule: only the agents whose
         # phi >= 0 at t + h can cross, and only their navigators decide where.
@@ -1094,23 +1098,34 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
     for i in range(2 * N):
         for b in range(b0, b0 + nb):
             acc_agent[2 * N + i, b] = E[2 + i, b]
+    # One copy: the navigators alone (their rows of a whole step, bit for bit) tell whether the
+    # trigger fires in the substep, and the whole step is taken only if it does not: with an
+    # event the locator steps the copy in pieces and the whole step would be thrown away. Many
+    # copies share one batched whole step, which costs little per copy: kept.
+    ahead = nb == 1 and continuous
     for k in range(nsub):
         for b in range(b0, b0 + nb):
             tb[b] = kstep[b] * dt
-        if fast_on == 1:
-            fast(tb[b0], dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
-                 terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
-        elif fast_on == 2:
-            batch(tb.ctypes, dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], B,
-                  terms.ctypes, scr.ctypes, b0, nb)
-        else:
-            rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
-        _finite(Xn, xmax, b0, nb, ok)
-        for b in range(b0, b0 + nb):
             fired[b] = 0
-        if continuous:
-            for b in range(b0, b0 + nb):
-                tt[b] = tb[b] + dt
+            tt[b] = tb[b] + dt
+        if ahead:
+            if kind != TRIG_PERIODIC:
+                _navigators_step(b0, dt, X, Xn, H, net, dims, every, N, Kn)
+            trigger_phi(tt, Xn, H, Q, b0, 1, net, dims, trig, lapnorm, dt, PHI, G, every, N)
+            fired[b0] = 1 if _max_over(PHI, b0, every, N) >= 0.0 else 0
+            ok[b0] = 1
+        if not ahead or fired[b0] == 0:
+            if fast_on == 1:
+                fast(tb[b0], dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
+                     W.ctypes, terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes,
+                     net[11].ctypes)
+            elif fast_on == 2:
+                batch(tb.ctypes, dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], B,
+                      terms.ctypes, scr.ctypes, b0, nb)
+            else:
+                rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
+            _finite(Xn, xmax, b0, nb, ok)
+        if continuous and not ahead:
             trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, every, N)
             for b in range(b0, b0 + nb):
                 fired[b] = 1 if _max_over(PHI, b, every, N) >= 0.0 else 0
@@ -1133,7 +1148,8 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
                 continue
             good = ok[b] == 1 or fired[b] == 2
             if good and fired[b] != 0:
-                good = _locate_and_step(b, tb[b], dt, fired[b] == 1, continuous, X, Xn, K, Xs,
+                full = (2 if ahead else 1) if fired[b] == 1 else 0
+                good = _locate_and_step(b, tb[b], dt, full, continuous, X, Xn, K, Xs,
                                         ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
                                         tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
                                         fast, batch, scr, fast_on, callback, cand, every, Kn)

@@ -230,14 +230,18 @@ def test_plain_python_build_agrees_with_compiled(x0_paper):
     assert _build.pure.advance is not _build.compiled.advance
 
 
+@pytest.mark.parametrize("B", [1, 2])
 @pytest.mark.parametrize(("trigger", "dt"), [(T.Event(0.05), 1e-3), (T.Centralized(0.05), 2e-2)])
-def test_k_events_in_a_substep_cost_k_plus_one_whole_steps(monkeypatch, trigger, dt):
+def test_k_events_in_a_substep_cost_k_plus_one_whole_steps(monkeypatch, trigger, dt, B):
     # After an event the locator searches the rest of the substep with the navigators alone and
     # steps the whole copy only to the next event or to the end: a substep with k distinct event
-    # instants costs its full step plus k + 1 whole-copy steps (a look-ahead whole step after each
-    # event, as before, would cost 2k + 1). Counted on the plain build, whose rk4 is the step.
-    ring = navenv.scenarios.consensus(12, "ring", uncertainty=navenv.uncertainty.Callback(
-        lambda t, y: np.zeros((12, 1))))
+    # instants costs k + 1 whole-copy steps (a look-ahead whole step after each event, as before,
+    # would cost 2k + 1). One copy asks its navigators first and takes no whole step that an
+    # event would throw away; a batch takes its (shared) whole step first. Counted on the plain
+    # build, whose rk4 is the step.
+    nsub, N = 120, 12
+    ring = navenv.scenarios.consensus(N, "ring", uncertainty=navenv.uncertainty.Callback(
+        lambda t, y: np.zeros((N, 1))))
     calls = []
     real_rk4 = _build.pure.rk4
 
@@ -246,21 +250,23 @@ def test_k_events_in_a_substep_cost_k_plus_one_whole_steps(monkeypatch, trigger,
         return real_rk4(t0, h, *args)
 
     monkeypatch.setattr(_build.pure, "rk4", counting_rk4)
-    nsub, N = 120, 12
-    x0 = np.random.default_rng(3).uniform(-5, 5, (1, N, 1))
-    st = initial_state(ring, x0, ring.sample_uncertainty(np.random.default_rng(0))[None],
-                       trigger.params(N).size)
+    x0 = np.random.default_rng(3).uniform(-5, 5, (B, N, 1))
+    unc = np.stack([ring.sample_uncertainty(np.random.default_rng(0))] * B)
+    st = initial_state(ring, x0, unc, trigger.params(N).size)
     set_trigger(st, trigger, N)
-    advance(ring, st, 0, dt, trigger, force=np.ones((N, 1), bool))
+    advance(ring, st, 0, dt, trigger, force=np.ones((N, B), bool))
     _, _, ev = advance(ring, st, nsub, dt, trigger, events_capacity=10_000)
     assert len(ev) < 10_000  # one run: a rerun for a bigger buffer would count twice
-    instants = sorted(set(ev[:, 0]))
-    per_substep: dict[int, list[float]] = {}
-    for t in instants:
-        per_substep.setdefault(math.ceil(t / dt - 1e-6) - 1, []).append(t)
-    expected = nsub
-    for k, ts in per_substep.items():
-        # an event on the substep's end leaves nothing to step after it
-        expected += len(ts) + (0 if abs(ts[-1] - (k + 1) * dt) < 1e-9 else 1)
-    assert max(len(ts) for ts in per_substep.values()) >= 2, "the case needs multi-event substeps"
+    expected = nsub  # the whole steps of the substeps (one call for the batch)
+    most = 0
+    for b in range(B):
+        per_substep: dict[int, list[float]] = {}
+        for t in sorted(set(ev[ev[:, 2] == b, 0])):
+            per_substep.setdefault(math.ceil(t / dt - 1e-6) - 1, []).append(t)
+        for k, ts in per_substep.items():
+            # an event on the substep's end leaves nothing to step after it
+            expected += len(ts) + (0 if abs(ts[-1] - (k + 1) * dt) < 1e-9 else 1)
+            expected -= B == 1
+        most = max([most, *(len(ts) for ts in per_substep.values())])
+    assert most >= 2, "the case needs multi-event substeps"
     assert len(calls) == expected
