@@ -155,10 +155,12 @@ def _kernel_case(env, count: int):
 
     core = env.core
     net, cfg = core.network, core.cfg
-    state = copy.deepcopy(core.state)
+    start = copy.deepcopy(core.state)
     trigger = Never()
 
     def run(n: int = count) -> float:
+        state = copy.deepcopy(start)  # every repeat from the same state (untimed)
+
         def go():
             for _ in range(n):
                 advance(net, state, cfg.substeps_per_decision, cfg.substep, trigger)

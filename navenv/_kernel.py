@@ -920,8 +920,10 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     The trigger reads only the navigators (and the held values), whose rows of a whole-copy
     step are those of ``_navigator_step`` bit for bit: after an event the rest of the substep is
     searched with the navigators alone, and the whole copy is stepped only to the next event or
-    to the end, so k events cost k + 1 whole-copy steps (a look-ahead whole step per event would
-    cost 2k + 1: at N = 10^4 a whole step is the whole cost of an event)."""
+    to the end, so k event instants cost k + 1 whole-copy steps here, besides the step or sweep
+    that found the first (a whole-copy look-ahead after each event made it 2k; at N = 10^4 a
+    whole step is the whole cost of an event). A copy that diverges inside the substep is
+    caught at the first whole step that leaves the bound; the events before it fire."""
     N = dims[0]
     channel = CF.shape[0] > 0
     o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
@@ -1098,12 +1100,16 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
     for i in range(2 * N):
         for b in range(b0, b0 + nb):
             acc_agent[2 * N + i, b] = E[2 + i, b]
-    # One copy: the navigators alone (their rows of a whole step, bit for bit) tell whether the
-    # trigger fires in the substep, and the whole step is taken only if it does not: with an
-    # event the locator steps the copy in pieces and the whole step would be thrown away. Many
-    # copies share one batched whole step, which costs little per copy: kept.
-    ahead = nb == 1 and continuous
+    # One copy right after a substep with an event (events come in runs where broadcasts are
+    # frequent, as in a large network): the navigators alone (their rows of a whole step, bit
+    # for bit) tell whether the trigger fires in the substep, and the whole step is taken only
+    # if it does not, since with an event the locator steps the copy in pieces and would throw
+    # it away. Elsewhere that look costs more than it saves (about 200 ns per substep of the
+    # paper's four agents, with about one event per 250 substeps), and many copies share one
+    # batched whole step that costs little per copy.
+    busy = False
     for k in range(nsub):
+        ahead = nb == 1 and continuous and busy
         for b in range(b0, b0 + nb):
             tb[b] = kstep[b] * dt
             fired[b] = 0
@@ -1146,15 +1152,19 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
             stepped[b] = 0
             if status[b] != ST_RUNNING:
                 continue
-            good = ok[b] == 1 or fired[b] == 2
+            # A copy whose whole step diverged in a substep with an event goes through the
+            # locator as one copy that never took that step does (the step's navigator rows are
+            # valid): the events before the divergence fire, and one copy and a batch agree.
+            good = ok[b] == 1 or fired[b] != 0
             if good and fired[b] != 0:
-                full = (2 if ahead else 1) if fired[b] == 1 else 0
+                full = 0 if fired[b] == 2 else (2 if ahead or ok[b] == 0 else 1)
                 good = _locate_and_step(b, tb[b], dt, full, continuous, X, Xn, K, Xs,
                                         ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
                                         tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
                                         fast, batch, scr, fast_on, callback, cand, every, Kn)
             elif good and channel and CF[o_tn, b] <= tb[b] + dt + ttol:
                 deliver_due(b, tb[b] + dt + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
+            busy = fired[b] == 1
             if not good:
                 status[b] = ST_DIVERGED
                 continue

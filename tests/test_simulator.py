@@ -232,12 +232,12 @@ def test_plain_python_build_agrees_with_compiled(x0_paper):
 
 @pytest.mark.parametrize("B", [1, 2])
 @pytest.mark.parametrize(("trigger", "dt"), [(T.Event(0.05), 1e-3), (T.Centralized(0.05), 2e-2)])
-def test_k_events_in_a_substep_cost_k_plus_one_whole_steps(monkeypatch, trigger, dt, B):
+def test_whole_steps_per_substep_with_events(monkeypatch, trigger, dt, B):
     # After an event the locator searches the rest of the substep with the navigators alone and
-    # steps the whole copy only to the next event or to the end: a substep with k distinct event
-    # instants costs k + 1 whole-copy steps (a look-ahead whole step after each event, as before,
-    # would cost 2k + 1). One copy asks its navigators first and takes no whole step that an
-    # event would throw away; a batch takes its (shared) whole step first. Counted on the plain
+    # steps the whole copy only to the next event or to the end: k event instants cost k + 1
+    # whole-copy steps there (a whole-copy look-ahead after each event made it 2k), besides the
+    # whole step that found the first event: a batch's shared one, or one copy's unless the
+    # substep before had an event (then its navigators alone look ahead). Counted on the plain
     # build, whose rk4 is the step.
     nsub, N = 120, 12
     ring = navenv.scenarios.consensus(N, "ring", uncertainty=navenv.uncertainty.Callback(
@@ -264,9 +264,35 @@ def test_k_events_in_a_substep_cost_k_plus_one_whole_steps(monkeypatch, trigger,
         for t in sorted(set(ev[ev[:, 2] == b, 0])):
             per_substep.setdefault(math.ceil(t / dt - 1e-6) - 1, []).append(t)
         for k, ts in per_substep.items():
-            # an event on the substep's end leaves nothing to step after it
-            expected += len(ts) + (0 if abs(ts[-1] - (k + 1) * dt) < 1e-9 else 1)
-            expected -= B == 1
+            # an event on the substep's end (within the locator's tolerance) leaves nothing after
+            at_end = (k * dt + dt) - ts[-1] <= _build.pure.EVENT_TOL_REL * dt
+            expected += len(ts) + (0 if at_end else 1)
+            expected -= B == 1 and k - 1 in per_substep
         most = max([most, *(len(ts) for ts in per_substep.values())])
     assert most >= 2, "the case needs multi-event substeps"
     assert len(calls) == expected
+
+
+def test_diverging_copy_alone_and_in_a_batch_agree():
+    # A copy that leaves the bound inside a substep with an event: one copy (whose navigators
+    # look ahead after an event substep) and the same copy in a batch (which took the whole
+    # step first) both fire the events before the divergence and stop at the same state.
+    N, dt = 4, 5e-3
+    ring = navenv.scenarios.consensus(N, "ring", uncertainty=navenv.uncertainty.Callback(
+        lambda t, y: 3.0 * y**2))
+    trigger = T.Event(0.05)
+    x0 = np.random.default_rng(7).uniform(-1, 1, (2, N, 1))
+    unc = np.zeros((2, 0))
+    diverged = 0
+    for xmax in (10.96, 11.7, 15.4, 20.21, 21.32, 22.8):
+        runs = []
+        for B in (1, 2):
+            st = initial_state(ring, x0[:B], unc[:B], trigger.params(N).size)
+            set_trigger(st, trigger, N)
+            advance(ring, st, 0, dt, trigger, force=np.ones((N, B), bool), xmax=xmax)
+            c, _, _ = advance(ring, st, 150, dt, trigger, xmax=xmax)
+            runs.append((st.X[:, 0], st.H[:, 0], st.status[0], st.kstep[0], c.bcount[:, 0]))
+        for one, batch in zip(*runs, strict=True):
+            np.testing.assert_array_equal(one, batch)
+        diverged += int(runs[0][2] != 0)
+    assert diverged, "the case needs diverging copies"
