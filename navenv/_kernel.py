@@ -953,9 +953,9 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             if gc != gc:
                 return False  # only a non-finite navigator makes a trigger function NaN
         if gc < 0.0:
+            # full is 0 or 1 here: with 2 the caller found phi >= 0 on the same navigator rows
+            # at the same instant (t_end - t0 is exact, so t0 + h == t_end), i.e. gc >= 0.
             if full != 1:
-                if full == 2:
-                    h = dt  # the size of the full step whose navigators said no event
                 tb[b] = t
                 if fast_on == 1:
                     # The generated step of this network (navenv._codegen): rk4's numbers.
