@@ -21,6 +21,8 @@ Grammar (numbers in Python float syntax)::
     torch:PATH                TorchPolicy.load(PATH)           a train.es or train.mappo policy
                                                                (run folder or its policy.pt;
                                                                ``mappo:PATH`` is the same)
+    benchmarl:PATH            BenchMARLPolicy.load(PATH)       a train.benchmarl policy.pt
+                                                               (extra ``benchmarl``)
 
 Per-agent parameters: one comma-separated group per agent, groups separated by ``/``
 (``state:0.02,0.1/0.03,0.1/0.03,0.1/0.02,0.1``); ``event:E1,..,EN`` also gives one threshold
@@ -108,6 +110,12 @@ def make_policy(spec) -> Policy:
         from agents.torch_policy import TorchPolicy
 
         policy = TorchPolicy.load(rest)
+    elif family == "benchmarl":
+        if not rest:
+            raise InvalidArgumentError("policy 'benchmarl:PATH': give the saved policy.pt")
+        from train.benchmarl.policy import BenchMARLPolicy
+
+        policy = BenchMARLPolicy.load(rest)
     elif family in ANALYTIC_FAMILIES:
         cls, nparams = ANALYTIC_FAMILIES[family]
         if "/" in rest and nparams > 0:
@@ -126,7 +134,7 @@ def make_policy(spec) -> Policy:
     else:
         raise UnknownNameError(
             f"policy {spec!r}: unknown family {family!r}; valid are "
-            f"{[*ANALYTIC_FAMILIES, 'sb3', 'torch', 'mappo']}\n{GRAMMAR}"
+            f"{[*ANALYTIC_FAMILIES, 'sb3', 'torch', 'mappo', 'benchmarl']}\n{GRAMMAR}"
         )
     policy.name = spec
     return policy

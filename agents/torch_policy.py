@@ -71,9 +71,27 @@ class Residual:
         return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
 
 
-def normalise(x: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """``(x - mean) / sqrt(var + 1e-8)`` clipped to ``CLIP_OBS`` (float32)."""
-    z = (np.asarray(x, dtype=np.float64) - mean) / np.sqrt(var + 1e-8)
+def log_features(x: np.ndarray, log_columns=()) -> np.ndarray:
+    """``x`` as float64 with the ``log_columns`` (last axis) replaced by their logarithm: a
+    price drawn log-uniformly over decades (``comm_cost=(lo, hi)``) is spread evenly by its log,
+    while a standardised raw price crowds the low decade into a small fraction of its range."""
+    x = np.asarray(x, dtype=np.float64)
+    if len(log_columns):
+        x = x.copy()
+        x[..., log_columns] = np.log(np.maximum(x[..., log_columns], 1e-12))
+    return x
+
+
+def log_columns(layout) -> list[int]:
+    """The observation columns :func:`log_features` takes the log of: the ``comm_cost`` field."""
+    return list(range(layout["comm_cost"].start, layout["comm_cost"].stop)) if (
+        "comm_cost" in layout.names) else []  # fmt: skip
+
+
+def normalise(x: np.ndarray, mean: np.ndarray, var: np.ndarray, log_columns=()) -> np.ndarray:
+    """``(x - mean) / sqrt(var + 1e-8)`` clipped to ``CLIP_OBS`` (float32), after the log of
+    ``log_columns`` (:func:`log_features`)."""
+    z = (log_features(x, log_columns) - mean) / np.sqrt(var + 1e-8)
     return np.clip(z, -CLIP_OBS, CLIP_OBS).astype(np.float32)
 
 
@@ -103,6 +121,7 @@ class TorchPolicy(Policy):
         self.actor.eval()
         self.mean = np.asarray(checkpoint["obs_mean"], dtype=np.float64)
         self.var = np.asarray(checkpoint["obs_var"], dtype=np.float64)
+        self.log_columns = [int(k) for k in checkpoint.get("log_columns", [])]
         self.log_std = float(checkpoint.get("log_std", -1.0))
         res = checkpoint.get("residual")
         self.residual = Residual(res["base"], res["scale"]) if res else None
@@ -155,7 +174,7 @@ class TorchPolicy(Policy):
     def _act(self, obs, state):
         torch = self._torch
         B, N, D = obs.shape
-        x = normalise(obs.reshape(B * N, D), self.mean, self.var)
+        x = normalise(obs.reshape(B * N, D), self.mean, self.var, self.log_columns)
         with torch.no_grad():
             out = self.actor(torch.from_numpy(x)).numpy().astype(np.float64)
         if self.mode == "broadcast":

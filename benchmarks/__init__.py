@@ -13,6 +13,8 @@ machine is shared and noisy. The rows:
 ``reference``  the paper's 10 s experiment vs the independent ``solve_ivp`` reference
 ``compile``    first-call compile time of the kernel (cold cache) and warm import + first call
 ``ppo``        PPO env steps/s on this env vs PPO on CartPole-v1 (same sub-envs and network)
+``torchrl``    agent-steps/s of the batched TorchRL env (B = 64) vs TorchRL's PettingZooWrapper
+               around ``navenv.parallel_env()`` (both action modes; needs the extra ``torchrl``)
 =============  =================================================================================
 
 Results go to ``benchmarks/results/latest.md`` / ``latest.json`` and the scale plot to
@@ -20,6 +22,6 @@ Results go to ``benchmarks/results/latest.md`` / ``latest.json`` and the scale p
 only checks that the quick suite runs and writes finite numbers.
 """
 
-ROW_NAMES = ("env_api", "core", "scale", "reference", "compile", "ppo")
+ROW_NAMES = ("env_api", "core", "scale", "reference", "compile", "ppo", "torchrl")
 
 __all__ = ["ROW_NAMES"]

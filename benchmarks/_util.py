@@ -116,7 +116,7 @@ def machine_info() -> dict:
         "load_average_start": load,
     }
     for name in ("numpy", "numba", "scipy", "navenv", "pettingzoo", "gymnasium", "mpe2",
-                 "stable_baselines3", "torch"):  # fmt: skip
+                 "stable_baselines3", "torch", "torchrl", "tensordict"):  # fmt: skip
         info[name] = _version(name)
     if info["mpe2"] is None:
         with contextlib.suppress(Exception):

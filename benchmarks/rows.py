@@ -692,6 +692,13 @@ def row_ppo(s: Settings) -> RowResult:
     return res
 
 
+def row_torchrl(s: Settings) -> RowResult:
+    # Imported here: torchrl is an optional extra, and its module imports this one.
+    from benchmarks.torchrl_rows import row_torchrl as row
+
+    return row(s)
+
+
 ROWS = {
     "env_api": row_env_api,
     "core": row_core,
@@ -699,4 +706,5 @@ ROWS = {
     "reference": row_reference,
     "compile": row_compile,
     "ppo": row_ppo,
+    "torchrl": row_torchrl,
 }

@@ -551,6 +551,35 @@ class NCSCore:
         self._reset_copies(np.arange(self.B), x0s)
         return self._observe(), self._reset_infos()
 
+    def reset_copies(self, copies):
+        """Reset only ``copies`` (a (B,) boolean mask or copy indices), each from its own random
+        stream as an auto-reset does (a fixed ``options["comm_cost"]`` of the last :meth:`reset`
+        still applies); every other copy keeps its exact state. Returns ``(obs (k, N, D),
+        infos)`` of the k reset copies, in increasing copy order, with the keys of
+        :meth:`reset`'s infos as (k, N) arrays."""
+        if self.state is None:
+            raise InvalidArgumentError("reset_copies before reset: call reset(seed=...) first")
+        arr = np.asarray(copies)
+        if arr.dtype == np.bool_:
+            if arr.shape != (self.B,):
+                raise ShapeError(f"copies: a boolean mask needs shape ({self.B},), got {arr.shape}")
+            idx = np.flatnonzero(arr)
+        elif arr.ndim == 1 and (arr.size == 0 or np.issubdtype(arr.dtype, np.integer)):
+            idx = np.unique(arr.astype(np.int64))
+            if idx.size and (idx[0] < 0 or idx[-1] >= self.B):
+                raise InvalidArgumentError(
+                    f"copies: indices must lie in [0, {self.B}), got {arr.tolist()}"
+                )
+        else:
+            raise ArgumentTypeError(
+                f"copies: expected a ({self.B},) boolean mask or a 1-d array of copy indices, "
+                f"got {copies!r}"
+            )
+        if idx.size:
+            self._reset_copies(idx, np.stack([self._draw_x0(b) for b in idx]))
+        obs = self._observe(idx)[idx]
+        return obs, {key: v[idx] for key, v in self._reset_infos().items()}
+
     def _price_option(self, value) -> np.ndarray:
         arr = np.asarray(value, dtype=np.float64)
         if arr.ndim == 0:

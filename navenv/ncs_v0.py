@@ -348,10 +348,31 @@ class NCSParallelEnv(ParallelEnv):
 
         return SimpleNamespace(t=t, broadcasts=broadcasts, error=error, **layers)
 
-    def render(self):
+    def render(self, mode: str | None = None):
         """``"rgb_array"``: the episode so far (outputs of every layer, broadcast ticks) as an
         (H, W, 3) uint8 image; ``"ansi"``: a line with the time, navigator outputs and the last
-        step's broadcasts; ``"human"``: the image in a matplotlib window (returns None)."""
+        step's broadcasts; ``"human"``: the image in a matplotlib window (returns None).
+
+        The mode is the env's ``render_mode``, fixed when it is made (PettingZoo and Gymnasium
+        API: ``render()`` takes no argument). ``mode`` is accepted for callers that pass one
+        (RLlib's ``ParallelPettingZooEnv.render`` calls ``env.render(self.render_mode)``, its
+        own attribute, usually None): None or the env's own ``render_mode``; another mode is an
+        :class:`InvalidArgumentError` (the history a mode needs is recorded from the start)."""
+        if mode is not None and mode != self.render_mode:
+            if not isinstance(mode, str):
+                raise ArgumentTypeError(
+                    f"render(mode): expected None or one of {RENDER_MODES}, got {mode!r}"
+                )
+            if mode not in RENDER_MODES:
+                raise InvalidArgumentError(
+                    f"render(mode): unknown mode {mode!r}; valid are None (the env's "
+                    f"render_mode) and {RENDER_MODES}"
+                )
+            raise InvalidArgumentError(
+                f"render(mode={mode!r}): this env was made with render_mode="
+                f"{self.render_mode!r}, and the mode is fixed when the env is made; make it with "
+                f"render_mode={mode!r} (or call render() with no argument)"
+            )
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without render_mode; pass render_mode=...")
             return None
@@ -548,8 +569,9 @@ class NCSGymEnv(gymnasium.Env):
         infos = {k: v[0] for k, v in info.items()}
         return obs[0], float(rew[0].mean()), terminated, truncated, infos
 
-    def render(self):
-        return self._par.render()
+    def render(self, mode: str | None = None):
+        """As :meth:`NCSParallelEnv.render` (``mode``: None or the env's ``render_mode``)."""
+        return self._par.render(mode)
 
     def close(self) -> None:
         self._par.close()

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.base import Policy
-from agents.torch_policy import CLIP_OBS, FORMAT
+from agents.torch_policy import CLIP_OBS, FORMAT, log_columns, log_features
 from train.files import atomic_write, atomic_write_text
 
 __all__ = ["ESConfig", "main", "train"]
@@ -58,6 +58,7 @@ class ESConfig:
     hidden: list[int] = field(default_factory=lambda: [16])
     base: str | None = None  # a threshold-mode analytic rule the MLP corrects
     scale: float = 1.0  # largest change of log eps the MLP can make
+    fitness: str = "return"  # "return" (mean episode return) or "episode-rank"
     seed: int = 0
     scenario: str = "paper"
     comm_cost: float | None = None
@@ -123,9 +124,10 @@ class _Population(Policy):
     name = "es-population"
     modes = ("threshold",)
 
-    def __init__(self, mlp: MLP, theta: np.ndarray, mean, var, base, scale: float, mid: float):
+    def __init__(self, mlp: MLP, theta: np.ndarray, mean, var, base, scale: float, mid: float,
+                 logs=()):  # fmt: skip
         self.mlp, self.theta = mlp, theta
-        self.mean, self.var = mean, var
+        self.mean, self.var, self.logs = mean, var, list(logs)
         self.base, self.scale, self.mid = base, scale, mid
 
     def bind(self, env):
@@ -138,7 +140,7 @@ class _Population(Policy):
         b = self.binding
         B, N, D = obs.shape
         P = self.theta.shape[0]
-        z = np.clip((obs.astype(np.float64) - self.mean) / np.sqrt(self.var + 1e-8),
+        z = np.clip((log_features(obs, self.logs) - self.mean) / np.sqrt(self.var + 1e-8),
                     -CLIP_OBS, CLIP_OBS)  # fmt: skip
         out = self.mlp(self.theta, z.reshape(P, (B // P) * N, D)).reshape(B, N)
         base = self.base.thresholds(obs) if self.base is not None else np.full((B, N), self.mid)
@@ -154,19 +156,31 @@ def _returns(core, pop: _Population, seeds: list[int]) -> np.ndarray:
     return per["return_mean"].reshape(P, len(seeds))
 
 
+def _fitness(returns: np.ndarray, kind: str) -> np.ndarray:
+    """Fitness (P,) of returns (P, K): the mean return, or (``"episode-rank"``) the mean over
+    episodes of each perturbation's rank within the episode, so that every episode weighs the
+    same (returns drawn at different prices differ in scale: a price-conditioned policy would
+    otherwise be trained at the high prices only)."""
+    if kind == "return":
+        return returns.mean(axis=1)
+    ranks = np.argsort(np.argsort(returns, axis=0, kind="stable"), axis=0, kind="stable")
+    return ranks.mean(axis=1) / max(returns.shape[0] - 1, 1)
+
+
 def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
     """Observation mean and variance under the base rule (or eps_mid) on 32 episodes."""
     from navenv.env_core import NCSCore
     from train.evaluate import run_episodes
 
     core = NCSCore(32, autoreset=False, action_mode="threshold", **cfg.env())
+    logs = log_columns(core.layout)
     obs_seen = []
 
     class Recorder(Policy):
         modes = ("threshold",)
 
         def _act(self, obs, state):
-            obs_seen.append(obs.reshape(-1, obs.shape[-1]).astype(np.float64))
+            obs_seen.append(log_features(obs.reshape(-1, obs.shape[-1]), logs))
             b = self.binding
             if base is not None:
                 return b.action_from_eps(np.clip(base.thresholds(obs), b.eps_min, b.eps_max))
@@ -188,12 +202,15 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     if cfg.population % 2:
         raise ValueError("--population: an even number (antithetic pairs)")
+    if cfg.fitness not in ("return", "episode-rank"):
+        raise ValueError(f"--fitness: 'return' or 'episode-rank', got {cfg.fitness!r}")
     run = Path(cfg.run_dir)
     run.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(cfg.seed)
     base = make_policy(cfg.base.split("@")[0]) if cfg.base else None
     probe = NCSCore(1, action_mode="threshold", **cfg.env())
     D = probe.obs_dim
+    logs = log_columns(probe.layout)
     mid = math.sqrt(probe.cfg.eps_min * probe.cfg.eps_max)
     mlp = MLP([D, *cfg.hidden, 1])
     theta = mlp.init(rng)
@@ -207,15 +224,25 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         base.bind(core)
     vbase = make_policy(cfg.base.split("@")[0]) if cfg.base else None
 
+    vseeds = list(range(VALIDATION_SEED, VALIDATION_SEED + cfg.eval_episodes))
+    start = []  # the starting policy's validation returns, per episode
+
     def validate(th) -> float:
-        pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid)
-        return float(_returns(vcore, pop, list(range(VALIDATION_SEED, VALIDATION_SEED
-                                                     + cfg.eval_episodes))).mean())  # fmt: skip
+        """The mean validation return, or under ``episode-rank`` the mean relative gain over
+        the starting policy per episode (every price weighs the same here too)."""
+        pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid, logs)
+        ret = _returns(vcore, pop, vseeds)[0]
+        if cfg.fitness == "return":
+            return float(ret.mean())
+        if not start:
+            start.append(ret)
+        return float(np.mean((ret - start[0]) / np.abs(start[0])))
 
     m_adam, v_adam = np.zeros(mlp.n), np.zeros(mlp.n)
     history = []
     best = (validate(theta), theta.copy(), 0)
-    log(f"es: {mlp.n} weights; generation 0 validation return {best[0]:.4f}")
+    score = "return" if cfg.fitness == "return" else "gain over the start"
+    log(f"es: {mlp.n} weights; generation 0 validation {score} {best[0]:.4f}")
     t0 = time.perf_counter()
     for g in range(1, cfg.generations + 1):
         half = rng.standard_normal((P // 2, mlp.n))
@@ -223,8 +250,11 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         seeds = list(range(ES_SEED + (g - 1) * K, ES_SEED + g * K))
         if seeds[-1] >= VALIDATION_SEED:
             raise ValueError("too many generations for the training seed range")
-        pop = _Population(mlp, theta[None] + cfg.sigma * noise, mean, var, base, cfg.scale, mid)
-        fit = _returns(core, pop, seeds).mean(axis=1)  # (P,) same episodes for all
+        pop = _Population(mlp, theta[None] + cfg.sigma * noise, mean, var, base, cfg.scale, mid,
+                          logs)  # fmt: skip
+        rets = _returns(core, pop, seeds)  # (P, K): the same episodes for all
+        fit = _fitness(rets, cfg.fitness)
+        ret = rets.mean(axis=1)
         ranks = np.empty(P)
         ranks[np.argsort(fit)] = np.arange(P)
         shaped = ranks / (P - 1) - 0.5
@@ -235,31 +265,32 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         step = cfg.learning_rate * (m_adam / (1 - 0.9**g)) / (np.sqrt(v_adam / (1 - 0.999**g))
                                                              + 1e-8)  # fmt: skip
         theta = theta + step
-        row = {"generation": g, "fitness_mean": float(fit.mean()), "fitness_max":
-               float(fit.max()), "seconds": time.perf_counter() - t0}  # fmt: skip
+        row = {"generation": g, "fitness_mean": float(ret.mean()), "fitness_max":
+               float(ret.max()), "seconds": time.perf_counter() - t0}  # fmt: skip
         if g % cfg.eval_every == 0 or g == cfg.generations:
             row["validation"] = validate(theta)
             if row["validation"] > best[0]:
                 best = (row["validation"], theta.copy(), g)
                 # Saved at once: an interrupted run keeps its best policy.
-                _save(run, cfg, mlp, theta, mean, var, D)
-            log(f"es: generation {g}/{cfg.generations}: population return {fit.mean():.4f} "
-                f"(best {fit.max():.4f}); validation {row['validation']:.4f} (best "
+                _save(run, cfg, mlp, theta, mean, var, D, logs)
+            log(f"es: generation {g}/{cfg.generations}: population return {ret.mean():.4f} "
+                f"(best {ret.max():.4f}); validation {row['validation']:.4f} (best "
                 f"{best[0]:.4f} at {best[2]}); {row['seconds']:.0f} s")  # fmt: skip
         history.append(row)
     total = time.perf_counter() - t0
     steps = cfg.generations * P * K * probe.cfg.max_cycles * probe.N
-    _save(run, cfg, mlp, best[1], mean, var, D)
+    _save(run, cfg, mlp, best[1], mean, var, D, logs)
     atomic_write_text(run / "log.json", json.dumps({
         "history": history, "best_generation": best[2], "best_validation": best[0],
         "seconds": total, "agent_steps": steps, "agent_steps_per_s": steps / total,
         "heldout_seed_untouched": EVAL_SEED}, indent=1))  # fmt: skip
     log(f"es: {steps:,d} agent-steps in {total:.0f} s ({steps / total:,.0f} agent-steps/s); "
-        f"best validation return {best[0]:.4f} (generation {best[2]}); {run / 'policy.pt'}")
+        f"best validation {score} {best[0]:.4f} (generation {best[2]}); {run / 'policy.pt'}")
     return run
 
 
-def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: int) -> None:
+def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: int,
+          logs) -> None:  # fmt: skip
     """The weights as an ``agents.torch_policy`` file (the same network in torch)."""
     import io
 
@@ -277,7 +308,7 @@ def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: i
     ckpt = {
         "format": FORMAT, "kind": "es", "obs_dim": D, "hidden": list(cfg.hidden),
         "action_mode": "threshold", "actor": actor.state_dict(), "obs_mean": mean,
-        "obs_var": var, "log_std": -20.0, "squash": True,
+        "obs_var": var, "log_columns": list(logs), "log_std": -20.0, "squash": True,
         "residual": {"base": cfg.base, "scale": cfg.scale} if cfg.base else None,
         "midpoint_scale": None if cfg.base else cfg.scale,
         "config": dataclasses.asdict(cfg),
@@ -298,6 +329,9 @@ _HELP = {
     "base": "threshold-mode analytic rule the MLP corrects, e.g. decaying:0.014,0.33,0.57 "
             "(none: the MLP sets log eps itself)",
     "scale": "largest change of log eps the MLP can make",
+    "fitness": "what a perturbation is ranked by: 'return' (the mean episode return) or "
+               "'episode-rank' (its mean rank over the episodes: every episode weighs the same, "
+               "for a price-conditioned policy trained with comm_cost=(lo, hi))",
     "seed": "seed of the weights and perturbations",
     "scenario": "scenario name",
     "comm_cost": "price of a broadcast (env default)",

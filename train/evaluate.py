@@ -81,7 +81,7 @@ __all__ = [
 EVAL_SEED = 10**6
 TRAIN_SEED_LIMIT = EVAL_SEED
 #: Policy families that are learned (drawn as stars, never part of an analytic envelope).
-LEARNED_FAMILIES = ("sb3", "torch", "mappo")
+LEARNED_FAMILIES = ("sb3", "torch", "mappo", "benchmarl")
 #: Transient part of the navigator-ideal error: t < TRANSIENT seconds.
 TRANSIENT = 2.0
 
