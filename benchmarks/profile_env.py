@@ -2,7 +2,7 @@
 
 Runs ``N`` PettingZoo steps of ``ncs_v0`` (paper scenario) under ``cProfile`` after a warm-up
 and prints the headline: the share of the time spent inside the compiled integrator
-(``navenv._kernel.advance``) against everything around it, then the top functions by own time.
+(``navenv._kernel.advance_one``) against everything around it, then the top functions by own time.
 """
 
 from __future__ import annotations
@@ -42,12 +42,13 @@ def profile_env(mode: str = "threshold", steps: int = 2000, top: int = 15) -> st
     prof.disable()
     stats = pstats.Stats(prof)
     total = stats.total_tt
+    entries = ("advance_one", "advance_many")
     kernel = sum(v[2] for k, v in stats.stats.items()
-                 if k[0].endswith("_kernel.py") and k[2] == "advance")  # fmt: skip
+                 if k[0].endswith("_kernel.py") and k[2] in entries)  # fmt: skip
     buf = io.StringIO()
     pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(top)
     head = (f"ncs_v0 {mode}: {steps} steps, {total / steps * 1e6:.0f} us/step under cProfile; "
-            f"compiled integrator (navenv._kernel.advance) {kernel / total:.0%}, Python and "
+            f"compiled integrator (navenv._kernel.advance_one) {kernel / total:.0%}, Python and "
             f"numpy around it {1 - kernel / total:.0%}")  # fmt: skip
     return head + "\n" + buf.getvalue()
 

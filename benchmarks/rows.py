@@ -619,9 +619,10 @@ def row_compile(s: Settings) -> RowResult:
     res.notes.append(
         "Each figure comes from a fresh Python subprocess: import navenv, then "
         "navenv.simulate(paper(), Event(0.4), x0, 0.01) (which compiles or loads "
-        "navenv._kernel.advance). The cold run points NUMBA_CACHE_DIR at an empty temporary "
-        "folder; wall time on a shared machine, CPU time beside it. The threaded kernel "
-        "(advance_parallel, threads > 1) compiles separately on its first use."
+        "navenv._kernel.advance_one, the one-copy entry point). The cold run points "
+        "NUMBA_CACHE_DIR at an empty temporary folder; wall time on a shared machine, CPU "
+        "time beside it. The threaded kernel (advance_parallel, threads > 1) and the batched "
+        "one (advance_many) compile separately on their first use."
     )
     return res
 

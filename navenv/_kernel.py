@@ -154,6 +154,12 @@ CH_EXPONENTIAL = 2
 CH_BERNOULLI = 3
 CH_GILBERT = 4
 
+# nb = 1 (np.int64(b0), np.int64(-1) likewise) in calls of compiled helpers: numba compiles a
+# callee once per literal argument value, so a literal at one call site compiled one more copy of
+# it (of rk4 too, which inlines rhs: the largest body here), only to fold loops over one copy
+# that the generated steps (navenv._codegen) run after a warm-up anyway.
+ONE = np.int64(1)
+
 # Status codes per copy.
 ST_RUNNING = 0
 ST_DIVERGED = 1
@@ -387,18 +393,23 @@ def block_offsets(N, n, m, d):
 def rk4(t0, h, X, Xout, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback):
     """Xout = one classical RK4 step of size h from X at times t0 (per copy)."""
     S = X.shape[0]
-    for b in range(b0, b0 + nb):
-        ts[b] = t0[b]
-    rhs(ts, X, K[0], H, Q, W, net, dims, terms, b0, nb, callback)
-    for s in range(1, 4):
-        c = 0.5 * h if s < 3 else h
-        k = K[s - 1]
-        for r in range(S):
+    # One call site of rhs for the four stages: it is inlined (with the uncertainty), the
+    # largest body of the kernel, and a second copy doubled rk4's compile for nothing.
+    for s in range(4):
+        Y = X
+        if s == 0:
             for b in range(b0, b0 + nb):
-                Xs[r, b] = X[r, b] + c * k[r, b]
-        for b in range(b0, b0 + nb):
-            ts[b] = t0[b] + c
-        rhs(ts, Xs, K[s], H, Q, W, net, dims, terms, b0, nb, callback)
+                ts[b] = t0[b]
+        else:
+            c = 0.5 * h if s < 3 else h
+            k = K[s - 1]
+            for r in range(S):
+                for b in range(b0, b0 + nb):
+                    Xs[r, b] = X[r, b] + c * k[r, b]
+            for b in range(b0, b0 + nb):
+                ts[b] = t0[b] + c
+            Y = Xs
+        rhs(ts, Y, K[s], H, Q, W, net, dims, terms, b0, nb, callback)
     h6 = h / 6.0
     k1, k2, k3, k4 = K[0], K[1], K[2], K[3]
     for r in range(S):
@@ -929,7 +940,7 @@ def _send(i, b, t, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI):
     broadcast(i, b, t, X, H, net, dims, chan, CF, CI, ev, ev_count)
     bcount[i, b] += 1
     o_own = held_offsets(dims[0], dims[2], dims[5])[0]
-    _record_event(ev, ev_count, t, i, b, -1, t, H, o_own + i * dims[2])
+    _record_event(ev, ev_count, t, i, b, np.int64(-1), t, H, o_own + i * dims[2])
 
 
 @jit()
@@ -1020,7 +1031,7 @@ def _max_over(PHI, b, agents, na):
 @jit(inline="always")
 def _navigators_step(b, s, X, Xn, H, net, dims, agents, na, Kn):
     # _navigator_step for agents[:na] (ascending) of copy b.
-    q = 0
+    q = np.int64(0)
     for j in range(na):
         q = _navigator_step(agents[j], b, s, X, Xn, H, net, dims, Kn, q)
 
@@ -1075,7 +1086,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             if full == 0 and reads_x:
                 _navigators_step(b, h, X, Xn, H, net, dims, every, N, Kn)
             if dynamic:
-                _dynamic_eta(X, Xn, h, H, Q, b, 1, net, dims, qo, every, N)
+                _dynamic_eta(X, Xn, h, H, Q, b, ONE, net, dims, qo, every, N)
             gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
             if gc != gc:
                 return False  # only a non-finite navigator makes a trigger function NaN
@@ -1095,12 +1106,12 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                     batch(tb.ctypes, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
                           X.shape[1], terms.ctypes, scr.ctypes, b, 1)
                 else:
-                    rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+                    rk4(tb, h, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, ONE, callback)
                 _finite(Xn, xmax, b, 1, ok)
                 if not ok[b]:
                     return False
             if dynamic:
-                _dynamic_eta(X, Xn, h, H, Q, b, 1, net, dims, qo, every, N)
+                _dynamic_eta(X, Xn, h, H, Q, b, ONE, net, dims, qo, every, N)
                 _accept_eta(Q, b, qo, N)
             for r in range(X.shape[0]):
                 X[r, b] = Xn[r, b]
@@ -1123,7 +1134,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                     nc += 1
             agents = cand
         if dynamic:
-            _dynamic_eta(X, X, 0.0, H, Q, b, 1, net, dims, qo, agents, nc)
+            _dynamic_eta(X, X, 0.0, H, Q, b, ONE, net, dims, qo, agents, nc)
         ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, nc)
         a = 0.0
         c = h
@@ -1142,10 +1153,10 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             if reads_x:
                 _navigators_step(b, s, X, Xn, H, net, dims, agents, nc, Kn)
             if dynamic:
-                _dynamic_eta(X, Xn, s, H, Q, b, 1, net, dims, qo, agents, nc)
-            tt[b] = t + s
-            trigger_phi(tt, Xn, H, Q, b, 1, net, dims, trig, lapnorm, dt, PHI, G, agents, nc)
-            gs = _max_over(PHI, b, agents, nc)
+                _dynamic_eta(X, Xn, s, H, Q, b, ONE, net, dims, qo, agents, nc)
+            # _phi_at rather than trigger_phi inlined here: one copy of its body fewer, for a
+            # call per iteration.
+            gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, nc)
             if gs >= 0.0:
                 c = s
                 gc = gs
@@ -1167,13 +1178,13 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             batch(tb.ctypes, c, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], X.shape[1],
                   terms.ctypes, scr.ctypes, b, 1)
         else:
-            rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, 1, callback)
+            rk4(tb, c, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b, ONE, callback)
         _finite(Xn, xmax, b, 1, ok)
         if not ok[b]:
             return False
         if dynamic:
             # eta at the instant; the trial then equals it, as _phi_at at h = 0 needs.
-            _dynamic_eta(X, Xn, c, H, Q, b, 1, net, dims, qo, every, N)
+            _dynamic_eta(X, Xn, c, H, Q, b, ONE, net, dims, qo, every, N)
             _accept_eta(Q, b, qo, N)
         for r in range(X.shape[0]):
             X[r, b] = Xn[r, b]
@@ -1262,9 +1273,11 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
             if kind != TRIG_PERIODIC:
                 _navigators_step(b0, dt, X, Xn, H, net, dims, every, N, Kn)
             if dynamic:
-                _dynamic_eta(X, Xn, dt, H, Q, b0, 1, net, dims, qo, every, N)
-            trigger_phi(tt, Xn, H, Q, b0, 1, net, dims, trig, lapnorm, dt, PHI, G, every, N)
-            fired[b0] = 1 if _max_over(PHI, b0, every, N) >= 0.0 else 0
+                _dynamic_eta(X, Xn, dt, H, Q, np.int64(b0), ONE, net, dims, qo, every, N)
+            # _phi_at, not trigger_phi inlined here: one copy of its body fewer.
+            top = _phi_at(tt[b0], Xn, H, Q, np.int64(b0), net, dims, trig, lapnorm, dt, PHI, G,
+                          tt, every, N)
+            fired[b0] = 1 if top >= 0.0 else 0
             ok[b0] = 1
         if not ahead or fired[b0] == 0:
             if fast_on == 1:
@@ -1275,10 +1288,11 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
                 batch(tb.ctypes, dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], B,
                       terms.ctypes, scr.ctypes, b0, nb)
             else:
-                rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, b0, nb, callback)
+                rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, np.int64(b0),
+                    np.int64(nb), callback)
             _finite(Xn, xmax, b0, nb, ok)
             if dynamic and not ahead:
-                _dynamic_eta(X, Xn, dt, H, Q, b0, nb, net, dims, qo, every, N)
+                _dynamic_eta(X, Xn, dt, H, Q, np.int64(b0), np.int64(nb), net, dims, qo, every, N)
         if continuous and not ahead:
             trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, every, N)
             for b in range(b0, b0 + nb):
@@ -1325,7 +1339,7 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
             if kind != TRIG_NONE and sample_every > 0 and kstep[b] % sample_every == 0:
                 t1 = kstep[b] * dt
                 if dynamic:
-                    _dynamic_eta(X, X, 0.0, H, Q, b, 1, net, dims, qo, every, N)
+                    _dynamic_eta(X, X, 0.0, H, Q, b, ONE, net, dims, qo, every, N)
                 _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
                 _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
         _errors(X, b0, nb, dims, Cm, E, G)
@@ -1353,9 +1367,9 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
 
 
 advance_chunk = jit()(_advance_chunk)
-# The same function inlined into ``advance`` for one copy: there b0 = 0 and nb = 1 are
-# constants, so every loop over copies folds away (numba does not specialise a call on a literal
-# argument, so the plain call would run each of those loops' runtime checks once per substep).
+# The same function inlined into ``advance_one``: there b0 = 0 and nb = 1 are constants, so every
+# loop over copies folds away (the plain call would run each of those loops' runtime checks once
+# per substep).
 _advance_one = jit(inline="always")(_advance_chunk)
 
 
@@ -1371,7 +1385,6 @@ def _scratch(N, n, m, p, B):
     return Xn, K, Xs, W, ts, tb
 
 
-@jit()
 def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
             bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on,
             callback):
@@ -1385,47 +1398,84 @@ def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lap
     (``ev_count[0]`` counts them all, so ``ev_count[0] > cap`` means the buffer was too small).
     ``chan`` = (component table, per-link parameters, [buffer capacity]) and its state ``CF``,
     ``CI`` (zero rows: the ideal channel). Copies whose state leaves |x| <= xmax or turns
-    non-finite stop with status ST_DIVERGED, keeping their last finite state.
+    non-finite stop with status ST_DIVERGED, keeping their last finite state. ``fast_on``: 1 =
+    ``fast_addr`` is the network's generated single-copy step (used for one copy only), 2 = its
+    generated batched step (any B), 0 = the generic rk4.
+
+    Plain Python, in both builds: it picks ``advance_one`` (one copy) or ``advance_many``, two
+    compiled entry points, so that a run compiles only the one it uses (each holds a whole copy
+    of ``_advance_chunk``, the larger part of the kernel's cold compile).
     """
+    entry = advance_one if X.shape[1] == 1 else advance_many
+    entry(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax, bcount,
+          acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on, callback)
+
+
+@jit(inline="always")
+def _setup(X, Q, dims, fast_addr, fast_on):
+    # The scratch of ``_advance_chunk`` and the generated steps as callables.
     N, n, m, p = dims[0], dims[1], dims[2], dims[3]
-    B = X.shape[1]
-    Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
-    # fast_on: 1 = fast_addr is the network's generated single-copy step (B = 1), 2 = its
-    # generated batched step (any B), 0 = the generic rk4.
-    if fast_on == 1 and B != 1:
-        fast_on = 0
+    Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, X.shape[1])
     d = local_offsets(n, m, p)[8]
     scr = np.empty((block_offsets(N, n, m, d)[5] + Q.shape[0]) * BLOCK if fast_on == 2 else 0)
-    scratch = (Xn, K, Xs, W, ts, tb, scr)
-    fast = _step_at(fast_addr)
-    batch = _batch_step_at(fast_addr)
-    X, H, Q, kstep, status, force = (_borrowed(X), _borrowed(H), _borrowed(Q), _borrowed(kstep),
-                                     _borrowed(status), _borrowed(force))
-    dims, terms, trig, bcount, acc = (_borrowed(dims), _borrowed(terms), _borrowed(trig),
-                                      _borrowed(bcount), _borrowed(acc))
-    acc_agent, rec, ev, ev_count = _borrowed(acc_agent), _borrowed(rec), _borrowed(ev), _borrowed(
-        ev_count)
-    CF, CI = _borrowed(CF), _borrowed(CI)
-    net = (_borrowed(net[0]), _borrowed(net[1]), _borrowed(net[2]), _borrowed(net[3]),
-           _borrowed(net[4]), _borrowed(net[5]), _borrowed(net[6]), _borrowed(net[7]),
-           _borrowed(net[8]), _borrowed(net[9]), _borrowed(net[10]), _borrowed(net[11]),
-           _borrowed(net[12]), _borrowed(net[13]), _borrowed(net[14]), _borrowed(net[15]),
-           _borrowed(net[16]), _borrowed(net[17]))
-    if B == 1:
-        _advance_one(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
-                     scratch, fast, batch, fast_on, callback)
-    else:
-        advance_chunk(0, B, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
-                      scratch, fast, batch, fast_on, callback)
+    return (Xn, K, Xs, W, ts, tb, scr), _step_at(fast_addr), _batch_step_at(fast_addr)
+
+
+@jit(inline="always")
+def _borrow(X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent, rec, ev,
+            ev_count, CF, CI):
+    return (_borrowed(X), _borrowed(H), _borrowed(Q), _borrowed(kstep), _borrowed(status),
+            _borrowed(force), _borrowed(dims), _borrowed(terms), _borrowed(trig),
+            _borrowed(bcount), _borrowed(acc), _borrowed(acc_agent), _borrowed(rec),
+            _borrowed(ev), _borrowed(ev_count), _borrowed(CF), _borrowed(CI))
+
+
+@jit(inline="always")
+def _borrow_net(net):
+    return (_borrowed(net[0]), _borrowed(net[1]), _borrowed(net[2]), _borrowed(net[3]),
+            _borrowed(net[4]), _borrowed(net[5]), _borrowed(net[6]), _borrowed(net[7]),
+            _borrowed(net[8]), _borrowed(net[9]), _borrowed(net[10]), _borrowed(net[11]),
+            _borrowed(net[12]), _borrowed(net[13]), _borrowed(net[14]), _borrowed(net[15]),
+            _borrowed(net[16]), _borrowed(net[17]))
+
+
+@jit()
+def advance_one(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
+                bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on,
+                callback):
+    """``advance`` for one copy (X has one column)."""
+    scratch, fast, batch = _setup(X, Q, dims, fast_addr, fast_on)
+    (X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent, rec, ev, ev_count,
+     CF, CI) = _borrow(X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent,
+                       rec, ev, ev_count, CF, CI)
+    net = _borrow_net(net)
+    _advance_one(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm,
+                 xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, scratch, fast,
+                 batch, fast_on, callback)
+
+
+@jit()
+def advance_many(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
+                 bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on,
+                 callback):
+    """``advance`` for any number of copies."""
+    if fast_on == 1 and X.shape[1] != 1:
+        fast_on = 0
+    scratch, fast, batch = _setup(X, Q, dims, fast_addr, fast_on)
+    (X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent, rec, ev, ev_count,
+     CF, CI) = _borrow(X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent,
+                       rec, ev, ev_count, CF, CI)
+    net = _borrow_net(net)
+    advance_chunk(0, X.shape[1], nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
+                  lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
+                  scratch, fast, batch, fast_on, callback)
 
 
 @jit(parallel=True)
 def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
                      lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
                      fast_addr, fast_on):
-    """``advance`` over ``nchunks`` contiguous groups of copies in parallel threads.
+    """``advance_many`` over ``nchunks`` contiguous groups of copies in parallel threads.
 
     Each thread works on contiguous copies of its columns (starting at column 0, which keeps
     the inner loops vectorised) and writes them back. Copies are independent, so every copy
@@ -1452,9 +1502,11 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
                 rc = np.ascontiguousarray(rec[:, :, b0:b1])
             else:
                 rc = np.zeros((0, X.shape[0], b1 - b0))
-            advance(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm, xmax, bc,
-                    ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr,
-                    2 if fast_on == 2 else 0, None)
+            # A one-copy block too: the one-copy entry point would be one more compile, for
+            # the same numbers.
+            advance_many(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm,
+                         xmax, bc, ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr,
+                         2 if fast_on == 2 else 0, None)
             X[:, b0:b1] = Xc
             H[:, b0:b1] = Hc
             Q[:, b0:b1] = Qc

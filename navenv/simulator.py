@@ -255,8 +255,10 @@ def advance(
             _build.pure.advance(*args, cb)
         elif threads > 1 and B > 1 and cap == 0:
             _build.compiled.advance_parallel(min(threads, B), *args)
+        elif B == 1:  # two entry points, so that a run compiles only the one it uses
+            _build.compiled.advance_one(*args, None)
         else:
-            _build.compiled.advance(*args, None)
+            _build.compiled.advance_many(*args, None)
         if cap == 0 or ev_count[0] <= cap:
             return counters, rec, ev[: ev_count[0]]
         # The event buffer was too small: restore and run again with room for all of them.
