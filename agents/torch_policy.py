@@ -71,6 +71,19 @@ class Residual:
         return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
 
 
+def load_policy_file(path, who: str) -> dict:
+    """The checkpoint at ``path`` (a ``policy.pt``, or the run folder holding one); ``who``
+    names the policy kind in the error for a missing file."""
+    import torch
+
+    p = Path(path).expanduser()
+    if p.is_dir():
+        p = p / "policy.pt"
+    if not p.is_file():
+        raise InvalidArgumentError(f"{who}: no policy file at {str(path)!r}")
+    return torch.load(p, map_location="cpu", weights_only=False)
+
+
 def log_features(x: np.ndarray, log_columns=()) -> np.ndarray:
     """``x`` as float64 with the ``log_columns`` (last axis) replaced by their logarithm: a
     price drawn log-uniformly over decades (``comm_cost=(lo, hi)``) is spread evenly by its log,
@@ -138,14 +151,8 @@ class TorchPolicy(Policy):
     @classmethod
     def load(cls, path, *, deterministic: bool = True) -> TorchPolicy:
         """Load the policy file at ``path`` (a ``policy.pt``, or the run folder holding it)."""
-        import torch
 
-        p = Path(path).expanduser()
-        if p.is_dir():
-            p = p / "policy.pt"
-        if not p.is_file():
-            raise InvalidArgumentError(f"mappo: no policy file at {str(path)!r}")
-        ckpt = torch.load(p, map_location="cpu", weights_only=False)
+        ckpt = load_policy_file(path, "mappo")
         return cls(ckpt, deterministic=deterministic, name=f"mappo:{path}")
 
     def reset(self, seed=None) -> None:

@@ -687,12 +687,21 @@ def pareto_plot(results: dict, path, env: Envelope | None = None, *,
     ax.set_xscale("log")
     ys = [r[metric] for r in results.values() if r[metric] is not None and r[metric] > 0
           and 0.3 <= r["broadcast_rate"] <= 30]
+    any_r = next(iter(results.values()))
+    finish_pareto_plot(fig, ax, ys, metric.replace("_", " "),
+                       f"{any_r['episodes']} episodes, seed {any_r['seed']}", path)  # fmt: skip
+
+
+def finish_pareto_plot(fig, ax, ys, ylabel: str, title: str, path) -> None:
+    """The shared look of the Pareto plots (log error axis over a wide range, legend outside)
+    and the atomic write of the PNG."""
+    import matplotlib.pyplot as plt
+
     if ys and max(ys) / min(ys) > 20:
         ax.set_yscale("log")
     ax.set_xlabel("broadcast rate [broadcasts per agent per second]")
-    ax.set_ylabel(metric.replace("_", " "))
-    any_r = next(iter(results.values()))
-    ax.set_title(f"{any_r['episodes']} episodes, seed {any_r['seed']}")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()

@@ -738,16 +738,10 @@ def pareto_plot(rows: list[dict], agg: list[dict], refs: dict, path: Path) -> bo
     ax.set_xscale("log")
     ax.set_xlim(x_lo, x_hi)
     ys = [y for line in ax.get_lines() for y in line.get_ydata() if y > 0]
-    if ys and max(ys) / min(ys) > 20:
-        ax.set_yscale("log")
-    ax.set_xlabel("broadcast rate [broadcasts per agent per second]")
-    ax.set_ylabel("nav-ideal error (mean over held-out episodes)")
-    ax.set_title(f"train.sweep: {len(rows)} trials")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-    fig.tight_layout()
-    atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
-    plt.close(fig)
+    from train.evaluate import finish_pareto_plot
+
+    finish_pareto_plot(fig, ax, ys, "nav-ideal error (mean over held-out episodes)",
+                       f"train.sweep: {len(rows)} trials", path)  # fmt: skip
     return True
 
 

@@ -79,15 +79,12 @@ class BenchMARLPolicy(Policy):
     @classmethod
     def load(cls, path, name: str | None = None) -> BenchMARLPolicy:
         """Read a file written by :meth:`save` (or the run folder holding ``policy.pt``)."""
-        p = Path(path).expanduser()
-        if p.is_dir():
-            p = p / "policy.pt"
-        if not p.is_file():
-            raise InvalidArgumentError(f"benchmarl: no policy file at {str(path)!r}")
-        ckpt = torch.load(p, map_location="cpu", weights_only=False)
+        from agents.torch_policy import load_policy_file
+
+        ckpt = load_policy_file(path, "benchmarl")
         if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
             raise InvalidArgumentError(
-                f"benchmarl: {str(p)!r} is not a policy file of format {FORMAT} "
+                f"benchmarl: {str(path)!r} is not a policy file of format {FORMAT} "
                 "(write one with BenchMARLPolicy.save)"
             )
         return cls(ckpt["module"], action_mode=ckpt["action_mode"], obs_dim=ckpt["obs_dim"],
