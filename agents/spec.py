@@ -23,6 +23,8 @@ Grammar (numbers in Python float syntax)::
                                                                ``mappo:PATH`` is the same)
     benchmarl:PATH            BenchMARLPolicy.load(PATH)       a train.benchmarl policy.pt
                                                                (extra ``benchmarl``)
+    rllib:PATH                RLlibPolicy.load(PATH)           a train.rllib run folder
+                                                               (needs ``ray[rllib]``)
 
 Per-agent parameters: one comma-separated group per agent, groups separated by ``/``
 (``state:0.02,0.1/0.03,0.1/0.03,0.1/0.02,0.1``); ``event:E1,..,EN`` also gives one threshold
@@ -34,9 +36,16 @@ multi-parameter family follow the count, e.g. ``event:0.05..1.0:12``,
 ``decaying:0.02..0.5:8,1.0,0.5`` (c0 swept, c1 = 1, alpha = 0.5), ``state:0.02..0.5:8,0.2``
 (eps0 swept, sigma = 0.2). Every grid point is named like a single policy
 (``decaying:0.02,1,0.5``).
+
+Trained policies are read by *loaders*, one per prefix (``sb3``, ``torch``, ``mappo``,
+``benchmarl``, ``rllib``); :func:`register_policy_loader` adds one, e.g. for a policy saved by
+another library, and every tool that takes policy names (``train.evaluate``, ``train.tune
+--learned``, ``train.conditioned``) then reads ``PREFIX:PATH``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -56,7 +65,8 @@ from agents.baselines import (
 from navenv.errors import InvalidArgumentError, UnknownNameError
 from navenv.triggers import parse_values
 
-__all__ = ["ANALYTIC_FAMILIES", "GRAMMAR", "make_policy", "parse_sweep", "sweep_names"]
+__all__ = ["ANALYTIC_FAMILIES", "GRAMMAR", "POLICY_LOADERS", "make_policy", "parse_sweep",
+           "register_policy_loader", "sweep_names"]
 
 #: Family name -> (class, number of parameters).
 ANALYTIC_FAMILIES = {
@@ -71,6 +81,64 @@ ANALYTIC_FAMILIES = {
     "always": (Always, 0),
     "never": (Never, 0),
 }
+
+
+
+def _load_sb3(path: str) -> Policy:
+    from agents.sb3 import SB3Policy
+
+    return SB3Policy.load(path)
+
+
+def _load_torch(path: str) -> Policy:
+    from agents.torch_policy import TorchPolicy
+
+    return TorchPolicy.load(path)
+
+
+def _load_benchmarl(path: str) -> Policy:
+    from train.benchmarl.policy import BenchMARLPolicy
+
+    return BenchMARLPolicy.load(path)
+
+
+def _load_rllib(path: str) -> Policy:
+    from agents.rllib import RLlibPolicy
+
+    return RLlibPolicy.load(path)
+
+
+#: Prefix of a trained policy's name -> (loader of ``PATH``, what PATH is). The tools treat
+#: every policy whose ``family`` is one of these as learned (not part of an envelope).
+POLICY_LOADERS: dict[str, tuple[Callable[[str], Policy], str]] = {
+    "sb3": (_load_sb3, "the path of the saved model"),
+    "torch": (_load_torch, "the run folder or its policy.pt"),
+    "mappo": (_load_torch, "the run folder or its policy.pt"),
+    "benchmarl": (_load_benchmarl, "the saved policy.pt"),
+    "rllib": (_load_rllib, "the run folder of python -m train.rllib"),
+}
+
+
+def register_policy_loader(prefix: str, loader: Callable[[str], Policy], what: str = "a path",
+                           *, overwrite: bool = False) -> None:  # fmt: skip
+    """Make ``PREFIX:PATH`` a policy name: ``loader(PATH)`` returns the :class:`Policy`.
+
+    ``what`` says what PATH is (for the error on a missing one). The loaded policy should have
+    ``family = prefix``, so that the tools treat it as learned. A prefix that names an analytic
+    family, or a loader already registered (unless ``overwrite``), is refused."""
+    if not isinstance(prefix, str) or not prefix.isidentifier() or prefix != prefix.lower():
+        raise InvalidArgumentError(
+            f"prefix: expected a lower-case identifier such as 'mylib', got {prefix!r}"
+        )
+    if prefix in ANALYTIC_FAMILIES or (prefix in POLICY_LOADERS and not overwrite):
+        raise InvalidArgumentError(
+            f"prefix: {prefix!r} is taken; choose another name, or pass overwrite=True to "
+            "replace a registered loader"
+        )
+    if not callable(loader):
+        raise InvalidArgumentError(f"loader: expected a callable PATH -> Policy, got {loader!r}")
+    POLICY_LOADERS[prefix] = (loader, str(what))
+
 
 #: The grammar table of the module docstring (for ``--help`` and error messages).
 GRAMMAR = (__doc__.split("Grammar (numbers in Python float syntax)::", 1)[1]
@@ -96,26 +164,16 @@ def make_policy(spec) -> Policy:
                                    f"{spec!r}")  # fmt: skip
     family, _, rest = spec.partition(":")
     family = family.strip().lower()
-    if family == "sb3":
+    if family in POLICY_LOADERS:
+        loader, what = POLICY_LOADERS[family]
         if not rest:
-            raise InvalidArgumentError("policy 'sb3:PATH': give the path of the saved model")
-        from agents.sb3 import SB3Policy
-
-        policy = SB3Policy.load(rest)
-    elif family in ("torch", "mappo"):
-        if not rest:
+            raise InvalidArgumentError(f"policy '{family}:PATH': give {what}")
+        policy = loader(rest)
+        if not isinstance(policy, Policy):
             raise InvalidArgumentError(
-                f"policy '{family}:PATH': give the run folder or its policy.pt"
+                f"policy {spec!r}: the {family!r} loader returned {type(policy).__name__}, not "
+                "an agents.base.Policy"
             )
-        from agents.torch_policy import TorchPolicy
-
-        policy = TorchPolicy.load(rest)
-    elif family == "benchmarl":
-        if not rest:
-            raise InvalidArgumentError("policy 'benchmarl:PATH': give the saved policy.pt")
-        from train.benchmarl.policy import BenchMARLPolicy
-
-        policy = BenchMARLPolicy.load(rest)
     elif family in ANALYTIC_FAMILIES:
         cls, nparams = ANALYTIC_FAMILIES[family]
         if "/" in rest and nparams > 0:
@@ -134,7 +192,7 @@ def make_policy(spec) -> Policy:
     else:
         raise UnknownNameError(
             f"policy {spec!r}: unknown family {family!r}; valid are "
-            f"{[*ANALYTIC_FAMILIES, 'sb3', 'torch', 'mappo', 'benchmarl']}\n{GRAMMAR}"
+            f"{[*ANALYTIC_FAMILIES, *POLICY_LOADERS]}\n{GRAMMAR}"
         )
     policy.name = spec
     return policy

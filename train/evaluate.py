@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.base import Binding, Policy
-from agents.spec import GRAMMAR, make_policy, parse_sweep, sweep_names
+from agents.spec import GRAMMAR, POLICY_LOADERS, make_policy, parse_sweep, sweep_names
 from navenv.env_core import ACTION_MODES, NCSCore
 from navenv.errors import InvalidArgumentError
 from train.files import atomic_write, atomic_write_text
@@ -80,8 +80,9 @@ __all__ = [
 #: First evaluation seed; training seeds stay below ``TRAIN_SEED_LIMIT`` (held-out episodes).
 EVAL_SEED = 10**6
 TRAIN_SEED_LIMIT = EVAL_SEED
-#: Policy families that are learned (drawn as stars, never part of an analytic envelope).
-LEARNED_FAMILIES = ("sb3", "torch", "mappo", "benchmarl")
+#: Policy families that are learned (drawn as stars, never part of an analytic envelope): the
+#: prefixes of ``agents.spec.POLICY_LOADERS`` (the same dict, so registered loaders count).
+LEARNED_FAMILIES = POLICY_LOADERS
 #: Transient part of the navigator-ideal error: t < TRANSIENT seconds.
 TRANSIENT = 2.0
 

@@ -120,10 +120,16 @@ DEFINING = (
     "target_episodes",
 )
 #: Test hooks (read by the driver, passed to the trials): every attempt to run a trial (a
-#: trainer call, unless the next hook kills it first) appends the trial's key to this file; the
-#: first attempt that creates this file kills its own worker process (``os._exit``).
+#: trainer call, unless a later hook kills it first) appends the trial's key to the attempt log;
+#: the first attempt that creates the crash-once file kills its own worker process
+#: (``os._exit``); the first that creates the hold-once file writes ``key pid`` into it and
+#: sleeps for ``HOLD_SECONDS``, so that a test can kill its worker from outside while it runs.
 ATTEMPT_LOG_ENV = "NAVENV_SWEEP_ATTEMPT_LOG"
 CRASH_ONCE_ENV = "NAVENV_SWEEP_CRASH_ONCE"
+HOLD_ONCE_ENV = "NAVENV_SWEEP_HOLD_ONCE"
+HOLD_SECONDS = 120.0
+_HOOKS = {"attempt_log": ATTEMPT_LOG_ENV, "crash_once": CRASH_ONCE_ENV,
+          "hold_once": HOLD_ONCE_ENV}
 #: Scalars of train.evaluate's result copied into a row (each with its ``_ci95``).
 METRICS = (
     "broadcast_rate",
@@ -538,6 +544,17 @@ def _read_row(out: Path, key: str) -> dict | None:
     return row if row.get("key") == key else None
 
 
+def _first(path: str | None) -> bool:
+    """True for the one caller that creates ``path`` (a test hook's once-per-sweep file)."""
+    if not path:
+        return False
+    try:
+        os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return False
+    return True
+
+
 def _trainable(config: dict, trials=None, references=None, out=None, hooks=None) -> None:
     """The Tune function trainable: the trial ``config["trial"]`` (a key of ``trials``), reported
     once (its row as JSON)."""
@@ -546,18 +563,14 @@ def _trainable(config: dict, trials=None, references=None, out=None, hooks=None)
     trial, out, hooks = trials[config["trial"]], Path(out), hooks or {}
     row = _read_row(out, trial["key"])  # finished before (a worker that died after writing)
     if row is None:
-        log = hooks.get("attempt_log")
-        if log:
-            with open(log, "a") as fh:
+        if hooks.get("attempt_log"):
+            with open(hooks["attempt_log"], "a") as fh:
                 fh.write(trial["key"] + "\n")
-        crash = hooks.get("crash_once")
-        if crash:
-            try:
-                os.close(os.open(crash, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-            except FileExistsError:
-                pass
-            else:
-                os._exit(3)  # test hook: this worker process dies, once per sweep
+        if _first(hooks.get("crash_once")):
+            os._exit(3)  # test hook: this worker process dies, once per sweep
+        if _first(hooks.get("hold_once")):
+            atomic_write_text(Path(hooks["hold_once"] + ".pid"), f"{trial['key']} {os.getpid()}")
+            time.sleep(HOLD_SECONDS)  # test hook: killed from outside meanwhile
         ref = (references or {}).get(trial["reference"])
         row = run_trial(trial, ref, out / "runs" / trial["key"])
         try:
@@ -852,10 +865,7 @@ def sweep(
             started = _connect(address, num_cpus)
         refs = _references(trials, out, cpus_per_trial, log)
         if todo:
-            hooks = {
-                "attempt_log": os.environ.get(ATTEMPT_LOG_ENV),
-                "crash_once": os.environ.get(CRASH_ONCE_ENV),
-            }
+            hooks = {k: os.environ.get(v) for k, v in _HOOKS.items()}
             # The trials' definitions travel in the object store; Tune's config is the key.
             trainable = tune.with_resources(
                 tune.with_parameters(

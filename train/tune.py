@@ -30,6 +30,7 @@ import sys
 import time
 import warnings
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -118,14 +119,59 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def serial_map(fn, items: list) -> list:
+    """``[fn(x) for x in items]``: how :func:`tune` runs its jobs without Ray."""
+    return [fn(x) for x in items]
+
+
+@dataclass
+class SpaceJob:
+    """One space's search on the training episodes (a picklable unit of work: a Ray trial)."""
+
+    env_kwargs: dict
+    seeds: list[int]
+    threads: int
+    label: str  # a FAMILIES label
+    rounds: int  # the default budget R (the search runs R * factor rounds)
+    factor: int
+    seed: int
+    classes: list[int] | None = None  # one parameter set per class
+    init: np.ndarray | None = None
+    n_sobol: int | None = None
+    window: tuple[float, float] = RATE_RANGE
+    progress: bool = True  # log each round on stderr
+
+
+def run_space(job: SpaceJob):
+    """``(SearchResult, info)`` of one :class:`SpaceJob` (its own evaluators: a trial on
+    another machine shares nothing with the driver)."""
+    fam = FAMILIES[job.label]
+    ev = BatchEvaluator(job.env_kwargs, job.seeds, threads=job.threads)
+    scr = BatchEvaluator(job.env_kwargs, job.seeds[-SCREEN_EPISODES:], threads=job.threads)
+    classes = None if job.classes is None else np.asarray(job.classes, dtype=np.int64)
+    space = Space(fam, ev.N, classes)
+    t0 = time.perf_counter()
+    res = search(space, lambda p: ev(fam, p), rounds=job.rounds * job.factor, seed=job.seed,
+                 init=job.init, n_sobol=job.n_sobol, snapshot_at={job.rounds},
+                 screen=_screen(scr, fam), window=job.window,
+                 progress=_log if job.progress else None)  # fmt: skip
+    return res, {"rounds": job.rounds * job.factor, "points": ev.points_evaluated,
+                 "seconds": time.perf_counter() - t0}  # fmt: skip
+
+
 def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_SEED,
          rounds_per_parameter: float = 1.5, degree_rate: float | None = 1.2,
          validation_episodes: int = VALIDATION_EPISODES, check_convergence: bool = False,
-         threads: int = 2, progress=_log) -> dict:
+         threads: int = 2, progress=_log, mapper=serial_map) -> dict:
     """Search every space on the training episodes, then re-evaluate the candidates of the
     front on ``validation_episodes`` more training episodes (the search's numbers are biased
     by its own selection) and build the front from those; returns the points and fronts
-    (training seeds only; :func:`heldout` adds the held-out numbers)."""
+    (training seeds only; :func:`heldout` adds the held-out numbers).
+
+    ``mapper(fn, jobs) -> results`` runs the independent jobs (the shared-parameter searches,
+    then the per-degree-class ones, then the validation per space): :func:`serial_map`, or
+    ``train.ray_map.RayMap`` for Ray Tune trials. Every job is seeded, so the result does not
+    depend on the mapper."""
     if seed < 0 or seed + episodes + validation_episodes > TRAIN_SEED_LIMIT:
         raise ValueError(f"--seed/--episodes: training seeds must lie in [0, {TRAIN_SEED_LIMIT})")
     spaces = list(spaces or FAMILIES)
@@ -133,50 +179,45 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     if unknown:
         raise ValueError(f"--spaces: unknown {unknown}; valid are {list(FAMILIES)}")
     seeds = list(range(seed, seed + episodes))
-    ev = BatchEvaluator(env_kwargs, seeds, threads=threads)
-    # Screening episodes: the last few training seeds.
-    scr = BatchEvaluator(env_kwargs, seeds[-SCREEN_EPISODES:], threads=threads)
-    N = ev.N
+    probe = BatchEvaluator(env_kwargs, seeds[:1], threads=threads)
+    N = probe.N
     factor = 2 if check_convergence else 1
     t_start = time.perf_counter()
-    results, info = {}, {}
+    jobs = []
     for label in spaces:
-        fam = FAMILIES[label]
-        space = Space(fam, N)
-        R = 1 if space.dim == 1 else _rounds(space.dim, rounds_per_parameter)
-        t0 = time.perf_counter()
-        n0 = ev.points_evaluated
-        res = search(space, lambda p, f=fam: ev(f, p), rounds=R * factor,
-                     seed=_space_seed(seed, label), init=_slice_init(label, N), snapshot_at={R},
-                     screen=_screen(scr, fam), progress=progress)  # fmt: skip
-        results[label] = (res, R)
-        info[label] = {"rounds": R * factor, "points": ev.points_evaluated - n0,
-                       "seconds": time.perf_counter() - t0}  # fmt: skip
+        dim = Space(FAMILIES[label], N).dim
+        jobs.append(SpaceJob(env_kwargs, seeds, threads, label,
+                             1 if dim == 1 else _rounds(dim, rounds_per_parameter), factor,
+                             _space_seed(seed, label), init=_slice_init(label, N),
+                             progress=progress is not None))  # fmt: skip
+    results, info = {}, {}
+    for job, (res, inf) in zip(jobs, mapper(run_space, jobs), strict=True):
+        results[job.label] = (res, job.rounds)
+        info[job.label] = inf
     degree = None
     if degree_rate is not None and N > 1:
-        classes = degree_classes(ev.network)
+        classes = degree_classes(probe.network)
         if classes.max() > 0:
             pts = [p for res, _ in results.values() for p in res.points]
             window = (degree_rate / DEGREE_SPAN, degree_rate * DEGREE_SPAN)
             chosen = _families_at(pts, degree_rate, DEGREE_SPACES)
+            jobs = []
             for best in chosen:
-                fam = FAMILIES[best]
-                space = Space(fam, N, classes)
+                space = Space(FAMILIES[best], N, classes)
                 shared = [p for p in front(results[best][0].points)
                           if window[0] / 1.2 <= p.rate <= window[1] * 1.2]  # fmt: skip
                 init = space.encode(np.stack([p.params for p in shared])) if shared else None
-                R = _rounds(space.dim, rounds_per_parameter)
-                t0 = time.perf_counter()
-                n0 = ev.points_evaluated
-                res = search(space, lambda p, f=fam: ev(f, p), rounds=R * factor,
-                             seed=_space_seed(seed, space.label), init=init, n_sobol=0,
-                             snapshot_at={R}, screen=_screen(scr, fam), window=window,
-                             progress=progress)  # fmt: skip
-                results[space.label] = (res, R)
-                info[space.label] = {"rounds": R * factor, "points": ev.points_evaluated - n0,
-                                     "seconds": time.perf_counter() - t0}  # fmt: skip
+                jobs.append(SpaceJob(env_kwargs, seeds, threads, best,
+                                     _rounds(space.dim, rounds_per_parameter), factor,
+                                     _space_seed(seed, space.label), classes=classes.tolist(),
+                                     init=init, n_sobol=0, window=window,
+                                     progress=progress is not None))  # fmt: skip
+            for job, (res, inf) in zip(jobs, mapper(run_space, jobs), strict=True):
+                results[f"{job.label}/degree"] = (res, job.rounds)
+                info[f"{job.label}/degree"] = inf
             degree = {"spaces": [f"{b}/degree" for b in chosen], "rate": degree_rate,
                       "classes": classes.tolist()}  # fmt: skip
+    points_evaluated = sum(inf["points"] for inf in info.values())
     all_points = [p for res, _ in results.values() for p in res.points]
     vseeds = list(range(seed + episodes, seed + episodes + validation_episodes))
     sets = {"full": [p for res, _ in results.values() for p in res.points]}
@@ -190,7 +231,7 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
             # search can never raise the validated envelope.
             picked["full"] = list({id(p): p for p in picked["full"] + picked["half"]}.values())
         cands = {id(p): p for pts in picked.values() for p in pts}
-        valid = _validate(env_kwargs, list(cands.values()), vseeds, threads)
+        valid = _validate(env_kwargs, list(cands.values()), vseeds, threads, mapper)
         sets = {k: [valid[id(p)] for p in pts] for k, pts in picked.items()}
         info["validation"] = {"points": len(cands), "episodes": len(vseeds),
                               "seconds": time.perf_counter() - t0}  # fmt: skip
@@ -204,7 +245,7 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
         "info": info, "degree": degree, "seeds": [seeds[0], seeds[-1] + 1],
         "validation_seeds": [vseeds[0], vseeds[-1] + 1] if vseeds else None,
         "episodes": episodes, "rounds_per_parameter": rounds_per_parameter,
-        "points_evaluated": ev.points_evaluated, "seconds": time.perf_counter() - t_start,
+        "points_evaluated": points_evaluated, "seconds": time.perf_counter() - t_start,
     }  # fmt: skip
     if check_convergence:
         out["convergence"] = convergence(front(sets["half"]), front(sets["full"]))
@@ -233,18 +274,30 @@ def _candidates(points: list[Point]) -> list[Point]:
     return sorted(out.values(), key=lambda p: (p.label, p.rate))
 
 
-def _validate(env_kwargs: dict, points: list[Point], seeds, threads: int) -> dict:
-    """id(point) -> the point with its numbers on the validation episodes."""
-    ev = BatchEvaluator(env_kwargs, seeds, threads=threads)
+def _validate(env_kwargs: dict, points: list[Point], seeds, threads: int,
+              mapper=serial_map) -> dict:  # fmt: skip
+    """id(point) -> the point with its numbers on the validation episodes (one job per space;
+    each point's numbers do not depend on the others of its batch)."""
+    groups = {}
+    for p in points:
+        groups.setdefault(p.label, []).append(p)
+    labels = sorted(groups)
+    jobs = [(env_kwargs, groups[label], list(seeds), threads) for label in labels]
     out = {}
-    for label in sorted({p.label for p in points}):
-        group = [p for p in points if p.label == label]
-        m = ev(FAMILIES[label.split("/")[0]], np.stack([p.params for p in group]))
-        for k, p in enumerate(group):
-            out[id(p)] = Point(p.label, p.u, p.params, float(m["broadcast_rate"][k].mean()),
-                               float(m["nav_ideal_error_mean"][k].mean()),
-                               float(m["return_mean"][k].mean()), p.round)  # fmt: skip
+    for label, valid in zip(labels, mapper(_validate_group, jobs), strict=True):
+        out.update({id(p): v for p, v in zip(groups[label], valid, strict=True)})
     return out
+
+
+def _validate_group(job) -> list[Point]:
+    """The points of one space (``job``: env keywords, points, seeds, threads) with their
+    numbers on the validation episodes."""
+    env_kwargs, group, seeds, threads = job
+    ev = BatchEvaluator(env_kwargs, seeds, threads=threads)
+    m = ev(FAMILIES[group[0].label.split("/")[0]], np.stack([p.params for p in group]))
+    return [Point(p.label, p.u, p.params, float(m["broadcast_rate"][k].mean()),
+                  float(m["nav_ideal_error_mean"][k].mean()), float(m["return_mean"][k].mean()),
+                  p.round) for k, p in enumerate(group)]  # fmt: skip
 
 
 def _screen(scr: BatchEvaluator, fam):
@@ -504,6 +557,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--check-convergence", action="store_true",
                    help="run every search for twice the rounds and report the lowering")
     t.add_argument("--threads", type=int, default=2, help="integrator threads (2)")
+    c = ap.add_argument_group("Ray (extra ray): every space's search, and its validation, as a "
+                              "Ray Tune trial")  # fmt: skip
+    c.add_argument("--ray", action="store_true",
+                   help="run on a local Ray with this machine's CPUs (or RAY_ADDRESS's cluster)")
+    c.add_argument("--address", help="run on the Ray cluster at this address (implies --ray)")
+    c.add_argument("--cpus-per-trial", type=int, default=None,
+                   help="CPUs Ray reserves per trial (default: --threads)")
+    c.add_argument("--ray-storage", default="runs/ray",
+                   help="Tune's experiment folders (a shared file system on a cluster)")
     o = ap.add_argument_group("held-out evaluation and output")
     o.add_argument("--heldout-episodes", type=int, default=200,
                    help=f"held-out episodes from seed {EVAL_SEED} (200)")
@@ -528,9 +590,21 @@ def main(argv=None) -> dict:
     if args.target_rate is not None:
         return _main_rate(args, env_kwargs)
     t0 = time.perf_counter()
-    tuned = tune(env_kwargs, spaces=args.spaces, episodes=args.episodes, seed=args.seed,
-                 rounds_per_parameter=args.rounds_per_parameter, degree_rate=args.degree_rate,
-                 check_convergence=args.check_convergence, threads=args.threads)  # fmt: skip
+    if args.ray or args.address:
+        from train.ray_map import RayMap
+
+        mapper = RayMap(address=args.address, cpus_per_job=args.cpus_per_trial or args.threads,
+                        storage=args.ray_storage, name="tune")  # fmt: skip
+    else:
+        mapper = None
+    try:
+        tuned = tune(env_kwargs, spaces=args.spaces, episodes=args.episodes, seed=args.seed,
+                     rounds_per_parameter=args.rounds_per_parameter,
+                     degree_rate=args.degree_rate, check_convergence=args.check_convergence,
+                     threads=args.threads, mapper=mapper or serial_map)  # fmt: skip
+    finally:
+        if mapper is not None:
+            mapper.close()
     _log(f"tuning: {tuned['points_evaluated']} points x {args.episodes} episodes in "
          f"{tuned['seconds']:.0f} s; evaluating the front on {args.heldout_episodes} held-out "
          "episodes")  # fmt: skip

@@ -1,0 +1,116 @@
+"""Independent jobs as Ray Tune trials: ``RayMap(...)(fn, jobs)`` is ``[fn(j) for j in jobs]``
+run on a local Ray or a cluster, each job a trial with its own CPUs, retried when its worker
+dies (``max_failures``).
+
+``fn`` and the jobs travel to the workers by pickle (``fn`` must be a module-level function);
+each result comes back pickled in the trial's one report. Results come back in the jobs' order,
+and a job is a pure function of its arguments (the tools seed every job), so the outcome equals
+the serial map's, whatever the cluster or the retries. ``train.tune --ray`` runs its searches and
+validations through it; ``train.sweep`` has its own trials (rows written as they finish, resume).
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+import pickle
+import time
+from pathlib import Path
+
+from navenv.errors import NavenvError
+
+__all__ = ["RayMap", "RayMapError"]
+
+
+class RayMapError(NavenvError, RuntimeError):
+    """A job failed on every attempt Ray Tune gave it."""
+
+
+def _trainable(config: dict, fn=None, jobs=None) -> None:
+    from ray import tune
+
+    out = fn(jobs[config["job"]])
+    tune.report({"payload": base64.b64encode(pickle.dumps(out)).decode("ascii")})
+
+
+class RayMap:
+    """Runs jobs as Ray Tune trials (module docstring).
+
+    ``address``: a cluster's (or ``RAY_ADDRESS``); None starts a local Ray with ``num_cpus``
+    (this machine's by default) when none runs in the process. Ray is joined on the first call
+    and left by :meth:`close` (or the ``with`` block's end) when this object started it.
+    ``storage`` is where Tune keeps its experiment folders (a shared file system on a cluster).
+    """
+
+    def __init__(self, *, address: str | None = None, num_cpus: int | None = None,
+                 cpus_per_job: int = 1, max_failures: int = 2, storage=None,
+                 name: str = "navenv", verbose: int = 0) -> None:  # fmt: skip
+        self.address = address
+        self.num_cpus = num_cpus
+        self.cpus_per_job = int(cpus_per_job)
+        self.max_failures = int(max_failures)
+        self.storage = Path(storage or Path("runs") / "ray").resolve()
+        self.name = name
+        self.verbose = int(verbose)
+        self.calls = 0
+        self._started = False
+
+    def __enter__(self) -> RayMap:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Shut down the Ray this object started (a joined cluster keeps running)."""
+        if self._started:
+            import ray
+
+            ray.shutdown()
+            self._started = False
+
+    def _connect(self) -> None:
+        import ray
+
+        if ray.is_initialized():
+            return
+        address = self.address or os.environ.get("RAY_ADDRESS") or None
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=self.num_cpus or os.cpu_count(), include_dashboard=False,
+                     log_to_driver=False)  # fmt: skip
+        self._started = True
+
+    def __call__(self, fn, jobs: list) -> list:
+        if not jobs:
+            return []
+        from ray import tune
+
+        self._connect()
+        self.calls += 1
+        keys = [f"{k:04d}" for k in range(len(jobs))]
+        trainable = tune.with_resources(
+            tune.with_parameters(_trainable, fn=fn, jobs=dict(zip(keys, jobs, strict=True))),
+            {"cpu": self.cpus_per_job},
+        )
+        tuner = tune.Tuner(
+            trainable,
+            param_space={"job": tune.grid_search(keys)},
+            run_config=tune.RunConfig(
+                name=f"{self.name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}-"
+                     f"{self.calls}",
+                storage_path=str(self.storage), verbose=self.verbose,
+                failure_config=tune.FailureConfig(max_failures=self.max_failures),
+            ),
+        )  # fmt: skip
+        grid = tuner.fit()
+        out = {}
+        for res in grid:
+            if res.error is not None:
+                raise RayMapError(
+                    f"{fn.__name__}: job {res.config['job']} failed after "
+                    f"{self.max_failures + 1} attempts: {res.error!r}"
+                )
+            out[res.config["job"]] = pickle.loads(base64.b64decode(res.metrics["payload"]))
+        return [out[k] for k in keys]
