@@ -573,10 +573,18 @@ def test_missing_and_extra_agents(mode):
     ],
 )  # fmt: skip
 def test_numpy_scalars_that_cast_safely_are_accepted(mode, values):
-    env = ncs_v0.parallel_env(action_mode=mode)
+    # Each numpy scalar or one-element array acts exactly as the Python number it holds.
+    env, plain = ncs_v0.parallel_env(action_mode=mode), ncs_v0.parallel_env(action_mode=mode)
     env.reset(seed=0)
+    plain.reset(seed=0)
     for v in values:
-        env.step(dict.fromkeys(env.agents, v))
+        number = np.asarray(v).item()
+        number = float(min(max(number, -1.0), 1.0)) if mode == "threshold" else int(number)
+        got, want = env.step(dict.fromkeys(env.agents, v)), plain.step(
+            dict.fromkeys(plain.agents, number))
+        for a in env.agents:
+            np.testing.assert_array_equal(got[0][a], want[0][a])
+            assert got[1][a] == want[1][a], (v, number)
 
 
 def test_batched_and_gym_action_errors():

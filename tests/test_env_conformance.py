@@ -53,10 +53,16 @@ def _kw(name: str, mode: str, **extra) -> dict:
 
 @pytest.fixture(autouse=True)
 def _quiet():
-    # The checkers warn about things that are by design here (e.g. the reset option that
-    # parallel_api_test passes is ignored with a warning).
+    # Every other UserWarning fails the test: it is how PettingZoo's api_test reports NaN or
+    # all-zero observations. These three are by design: parallel_api_test passes a reset option
+    # the env ignores with a warning, and Gymnasium's checker cannot test render modes or wrappers
+    # of an env made without gymnasium.make.
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
+        warnings.simplefilter("error", UserWarning)
+        for text in (r"reset: ignoring unknown option\(s\) \['options'\]",
+                     r".*Not able to test alternative render modes",
+                     r".*is different from the unwrapped version"):  # fmt: skip
+            warnings.filterwarnings("ignore", message=text, category=UserWarning)
         yield
 
 

@@ -392,7 +392,15 @@ def test_connectivity():
 def test_laplacian_norm2_dense_matches_numpy(g):
     expected = np.linalg.norm(g.laplacian(), 2)
     assert g.laplacian_norm2() == pytest.approx(expected, rel=1e-12, abs=1e-12)
-    assert g.laplacian_norm2() == g.laplacian_norm2()  # cached
+    value = g.laplacian_norm2()
+
+    def recomputed(*args, **kwargs):
+        raise AssertionError("laplacian_norm2 computed the norm again instead of caching it")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(graph_module.np.linalg, "norm", recomputed)
+        mp.setattr(graph_module.np.linalg, "eigvalsh", recomputed)
+        assert g.laplacian_norm2() == value
 
 
 @pytest.mark.parametrize("g", EXAMPLES[1:], ids=IDS[1:])

@@ -480,8 +480,8 @@ EXTRA = {
 #: Callables the walk finds but this test cannot call, with the reason. Keep it short.
 SKIP: dict[str, str] = {}
 
-#: Known offenders (bugs reported to the lead): they accept an unknown keyword silently. Each
-#: runs in ``test_known_offenders`` (strict xfail: it starts failing loudly once fixed).
+#: Callables that once accepted an unknown keyword silently, now fixed: ``test_known_offenders``
+#: checks each again, so a regression fails with its description.
 KNOWN_OFFENDERS = {
     f"navenv.triggers.{cls}.{method}": (
         "navenv/triggers.py: the subclasses' phi(self, *, ..., **_) swallow unknown keyword "

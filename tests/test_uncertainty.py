@@ -643,6 +643,13 @@ def test_one_callback_can_serve_two_networks():
     cb = U.Callback(lambda t, y: 0.1 * y)
     small = navenv.Network(models=AgentModel.scalar(), graph=line(3), uncertainty=cb)
     big = navenv.Network(models=AgentModel.scalar(), graph=line(4), uncertainty=cb)
-    navenv.simulate(big, T.Never(), np.ones(4), 0.01)
-    navenv.simulate(small, T.Never(), np.ones(3), 0.01)
-    navenv.simulate(big, T.Never(), np.ones(4), 0.01)
+    shared = [navenv.simulate(big, T.Never(), np.ones(4), 0.01),
+              navenv.simulate(small, T.Never(), np.ones(3), 0.01),
+              navenv.simulate(big, T.Never(), np.ones(4), 0.01)]  # fmt: skip
+    # Each run equals the run with a callback of its own (nothing of one network stays behind).
+    for traj, n in zip(shared, (4, 3, 4), strict=True):
+        own = navenv.Network(models=AgentModel.scalar(), graph=line(n),
+                             uncertainty=U.Callback(lambda t, y: 0.1 * y))  # fmt: skip
+        ref = navenv.simulate(own, T.Never(), np.ones(n), 0.01)
+        np.testing.assert_array_equal(traj.real.y, ref.real.y)
+    np.testing.assert_array_equal(shared[0].real.y, shared[2].real.y)
