@@ -92,7 +92,10 @@ def scenario_names() -> list[str]:
 def register_scenario(name: str, factory: Callable[..., Network], *,
                       overwrite: bool = False) -> None:
     """Make ``factory(**kwargs) -> Network`` available by ``name`` everywhere a scenario name
-    is taken (``make_scenario``, the env's ``scenario=``, the CLIs' ``--scenario``)."""
+    is taken in this process (``make_scenario``, the env's ``scenario=``, ``train.evaluate``'s
+    functions). A CLI started in another process knows the name only if the module that
+    registers it is imported first (``python -c "import mymodule; from train.evaluate import
+    main; main()" --scenario NAME``)."""
     if not isinstance(name, str) or not name:
         raise ArgumentTypeError(f"name: expected a non-empty string, got {name!r}")
     if not callable(factory):

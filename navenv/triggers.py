@@ -599,20 +599,39 @@ def parse_values(text: str, spec: str, nparams: int) -> list:
 
 
 def check_runnable(trigger: Trigger) -> Trigger:
-    """``trigger`` if the integrator can run it, else an error: the integrator runs the
-    compiled trigger kinds only, so a subclass that defines its own ``phi`` without a kernel
-    ``kind`` would silently never fire (its ``phi`` is a numpy rule for policies)."""
+    """``trigger`` if the integrator can run it as it claims, else an error. The integrator runs
+    only the compiled trigger kinds, whatever a subclass's numpy ``phi`` says: a subclass that
+    defines its own ``phi`` without a kernel ``kind`` would never fire, one that overrides the
+    ``phi`` of a built-in would run the built-in's rule, and an unknown ``kind`` has no rule."""
+    if isinstance(trigger, _Sampled):
+        check_runnable(trigger.inner)
+        return trigger
     cls = type(trigger)
+    builtin = _BUILTIN_BY_KIND.get(trigger.kind)
     if trigger.kind == K.TRIG_NONE and cls.phi is not Trigger.phi and not isinstance(trigger,
                                                                                         Never):
         raise InvalidArgumentError(
             f"trigger: {cls.__name__} defines phi but no kernel kind, so simulate and the env "
-            "would never fire it (the integrator runs only the compiled trigger kinds). Use or "
-            "subclass a built-in trigger (Event, DecayingEvent, StateEvent, Combined, Dynamic, "
-            "Periodic, Centralized; make_trigger names them), or act with your rule as a policy "
-            "in broadcast mode (agents.baselines.TriggerPolicy)"
+            f"would never fire it (the integrator runs only the compiled trigger kinds). {_USE}"
+        )
+    if trigger.kind != K.TRIG_NONE and builtin is None:
+        raise InvalidArgumentError(
+            f"trigger: {cls.__name__} has kind {trigger.kind!r}, which is no compiled trigger "
+            f"kind (valid: {sorted(_BUILTIN_BY_KIND)}); do not set kind yourself. {_USE}"
+        )
+    if builtin is not None and cls.phi is not builtin.phi:
+        raise InvalidArgumentError(
+            f"trigger: {cls.__name__} overrides the phi of {builtin.__name__}, but simulate and "
+            f"the env run {builtin.__name__}'s compiled rule, not yours. {_USE}"
         )
     return trigger
+
+
+_USE = ("Use a built-in trigger (Event, DecayingEvent, StateEvent, Combined, Dynamic, Periodic, "
+        "Centralized; make_trigger names them) with your parameters, or act with your rule as a "
+        "policy in broadcast mode (agents.baselines.TriggerPolicy)")
+_BUILTIN_BY_KIND = {c.kind: c for c in (Periodic, Event, DecayingEvent, StateEvent, Combined,
+                                        Dynamic, Centralized)}  # fmt: skip
 
 
 def make_trigger(spec) -> Trigger:

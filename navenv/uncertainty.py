@@ -473,12 +473,20 @@ _REGISTRY: dict[str, Callable[[], Uncertainty]] = {
 }
 
 
-def register_uncertainty(name: str, factory: Callable[[], Uncertainty]) -> None:
-    """Register ``factory`` (no arguments, returns an Uncertainty) under ``name``."""
+def register_uncertainty(name: str, factory: Callable[[], Uncertainty], *,
+                         overwrite: bool = False) -> None:  # fmt: skip
+    """Register ``factory`` (no arguments, returns an Uncertainty) under ``name``, in this
+    process (a CLI in another process sees it only if it imports the registering module). A
+    registered name, built-in ones included, is replaced only with ``overwrite=True``."""
     if not isinstance(name, str) or not name:
         raise ArgumentTypeError(f"name: expected a non-empty string, got {name!r}")
     if not callable(factory):
         raise ArgumentTypeError(f"factory: expected a callable, got {factory!r}")
+    if name in _REGISTRY and not overwrite:
+        raise InvalidArgumentError(
+            f"uncertainty {name!r} is already registered; choose another name, or pass "
+            "overwrite=True to replace it"
+        )
     _REGISTRY[name] = factory
 
 

@@ -541,6 +541,10 @@ def test_register_uncertainty(registry):
         U.register_uncertainty(3, lambda: U.Zero())
     with pytest.raises(ArgumentTypeError, match="factory"):
         U.register_uncertainty("x", U.Zero())
+    with pytest.raises(InvalidArgumentError, match="overwrite=True"):
+        U.register_uncertainty("quadratic", lambda: U.Zero())  # a built-in name
+    U.register_uncertainty("half_bias", lambda: U.Bias(0.25), overwrite=True)
+    assert U.make_uncertainty("half_bias").bias_bound() == 0.25
 
 
 def test_registered_factory_must_return_an_uncertainty(registry):

@@ -716,13 +716,19 @@ _SCENARIO_FLAGS = (("uncertainty", "--uncertainty"), ("omega", "--omega"),
 
 
 def env_kwargs_from_args(args) -> dict:
-    """NCSCore keyword arguments from the parsed flags (scenario pieces as scenario_kwargs)."""
+    """NCSCore keyword arguments from the parsed flags (scenario pieces as scenario_kwargs),
+    after the ``--plugin`` modules are loaded (``navenv.plugins``)."""
     from navenv import scenarios
+    from navenv.plugins import load_plugins
 
+    load_plugins(getattr(args, "plugin", None) or ())
     kw: dict = {"scenario": args.scenario}
     names = scenarios.scenario_names()
     if args.scenario not in names:
-        raise InvalidArgumentError(f"--scenario: unknown {args.scenario!r}; valid are {names}")
+        raise InvalidArgumentError(
+            f"--scenario: unknown {args.scenario!r}; valid are {names} (a scenario registered by "
+            "a module of yours needs --plugin MODULE)"
+        )
     accepted = scenarios.scenario_parameters(args.scenario)
     skw = {}
     for key, flag in _SCENARIO_FLAGS:
@@ -779,6 +785,9 @@ def _epilog() -> str:
 def add_env_arguments(ap: argparse.ArgumentParser):
     """The environment flags (read back by :func:`env_kwargs_from_args`); returns the group."""
     g = ap.add_argument_group("environment")
+    g.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first, for the scenarios, uncertainties, channels and "
+                   "policy loaders it registers (repeatable; navenv.plugins)")
     g.add_argument("--scenario", default="paper", help="scenario name (paper)")
     g.add_argument("--uncertainty", help="uncertainty name (scenario's default)")
     g.add_argument("--omega", type=float, help="DOB filter bandwidth (scenario's default)")

@@ -373,6 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     ap.add_argument("--config", metavar="FILE", help="TOML file of field values (the flags "
                     "override it)")  # fmt: skip
+    ap.add_argument("--plugin", action="append", metavar="MODULE",
+                    help="import MODULE first, for the scenarios, uncertainties and channels it "
+                    "registers (repeatable; navenv.plugins)")  # fmt: skip
     docs = field_docs()
     hints = _field_types()
     for f in dataclasses.fields(PPOConfig):
@@ -419,6 +422,12 @@ def parse_config(argv: list[str] | None = None) -> PPOConfig:
     """A :class:`PPOConfig` from the command line (defaults < ``--config`` TOML < flags)."""
     ap = build_parser()
     ns = vars(ap.parse_args(argv))
+    from navenv.plugins import load_plugins
+
+    try:
+        load_plugins(ns.pop("plugin", None) or ())
+    except InvalidArgumentError as exc:
+        ap.error(str(exc))
     values: dict[str, Any] = {}
     cfg_file = ns.pop("config", None)
     if cfg_file is not None:

@@ -26,9 +26,12 @@ class RayMapError(NavenvError, RuntimeError):
     """A job failed on every attempt Ray Tune gave it."""
 
 
-def _trainable(config: dict, fn=None, jobs=None) -> None:
+def _trainable(config: dict, fn=None, jobs=None, plugins=()) -> None:
     from ray import tune
 
+    from navenv.plugins import load_plugins
+
+    load_plugins(plugins)  # the driver's registrations, on whatever node this runs
     out = fn(jobs[config["job"]])
     tune.report({"payload": base64.b64encode(pickle.dumps(out)).decode("ascii")})
 
@@ -44,7 +47,7 @@ class RayMap:
 
     def __init__(self, *, address: str | None = None, num_cpus: int | None = None,
                  cpus_per_job: int = 1, max_failures: int = 2, storage=None,
-                 name: str = "navenv", verbose: int = 0) -> None:  # fmt: skip
+                 name: str = "navenv", verbose: int = 0, plugins=None) -> None:  # fmt: skip
         self.address = address
         self.num_cpus = num_cpus
         self.cpus_per_job = int(cpus_per_job)
@@ -52,6 +55,10 @@ class RayMap:
         self.storage = Path(storage or Path("runs") / "ray").resolve()
         self.name = name
         self.verbose = int(verbose)
+        from navenv.plugins import loaded_plugins
+
+        #: Plug-in modules every trial imports first (default: those loaded in this process).
+        self.plugins = list(loaded_plugins() if plugins is None else plugins)
         self.calls = 0
         self._started = False
 
@@ -91,7 +98,8 @@ class RayMap:
         self.calls += 1
         keys = [f"{k:04d}" for k in range(len(jobs))]
         trainable = tune.with_resources(
-            tune.with_parameters(_trainable, fn=fn, jobs=dict(zip(keys, jobs, strict=True))),
+            tune.with_parameters(_trainable, fn=fn, jobs=dict(zip(keys, jobs, strict=True)),
+                                 plugins=self.plugins),
             {"cpu": self.cpus_per_job},
         )
         tuner = tune.Tuner(

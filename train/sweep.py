@@ -555,10 +555,15 @@ def _first(path: str | None) -> bool:
     return True
 
 
-def _trainable(config: dict, trials=None, references=None, out=None, hooks=None) -> None:
+def _trainable(config: dict, trials=None, references=None, out=None, hooks=None,
+               plugins=()) -> None:  # fmt: skip
     """The Tune function trainable: the trial ``config["trial"]`` (a key of ``trials``), reported
     once (its row as JSON)."""
     from ray import tune
+
+    from navenv.plugins import load_plugins
+
+    load_plugins(plugins)  # the driver's registrations, on whatever node this runs
 
     trial, out, hooks = trials[config["trial"]], Path(out), hooks or {}
     row = _read_row(out, trial["key"])  # finished before (a worker that died after writing)
@@ -834,6 +839,8 @@ def sweep(
     as Ray Tune trials; returns ``results.json``'s content (see the module docstring)."""
     from ray import tune
 
+    from navenv.plugins import loaded_plugins
+
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     out = Path(out).resolve()
     spec = json.loads(json.dumps({k: spec[k] for k in DEFINING}))  # as sweep.json holds it
@@ -874,6 +881,7 @@ def sweep(
                     references={t["reference"]: refs.get(t["reference"]) for t in todo},
                     out=str(out),
                     hooks=hooks,
+                    plugins=loaded_plugins(),
                 ),
                 {"cpu": cpus_per_trial},
             )
@@ -979,6 +987,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r = ap.add_argument_group("where and how")
     r.add_argument("--out", metavar="DIR", help="results folder (default results/sweep)")
+    r.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first, here and in every trial (its registered "
+                   "scenarios, uncertainties, channels; repeatable; navenv.plugins)")
     r.add_argument(
         "--resume",
         metavar="DIR",
@@ -1065,8 +1076,14 @@ def _spec_from_args(args, ap) -> tuple[dict, Path]:
 
 
 def main(argv=None) -> dict:
+    from navenv.plugins import load_plugins
+
     ap = build_parser()
     args = ap.parse_args(argv)
+    try:
+        load_plugins(args.plugin)
+    except InvalidArgumentError as exc:
+        ap.error(str(exc))
     spec, out = _spec_from_args(args, ap)
     try:
         import ray  # noqa: F401
