@@ -49,7 +49,7 @@ from navenv.simulator import (
 )
 from navenv.triggers import Event, Never, Trigger, make_trigger
 
-__all__ = ["ACTION_MODES", "NCSConfig", "NCSCore", "ObservationLayout"]
+__all__ = ["ACTION_MODES", "CHANNEL_INFO_KEYS", "NCSConfig", "NCSCore", "ObservationLayout"]
 
 ACTION_MODES = ("threshold", "broadcast")
 #: Output-like observation fields are clipped to this magnitude (float32, finite bounds).
@@ -267,6 +267,8 @@ _INFO_ROWS = {
     "diverged": (2, EK.FG_DIVERGED),
     "time": (0, EK.FL_TIME),
 }
+#: The keys :meth:`NCSCore.channel_infos` adds to the step infos under a channel.
+CHANNEL_INFO_KEYS = ("packets_sent", "packets_delivered", "packets_lost", "held_age_mean")
 #: Booleans are broadcast decisions: as thresholds they would silently mean 0 and 1.
 _BOOL_THRESHOLD = ("actions: booleans are broadcast decisions, not thresholds; in threshold mode "
                    "give numbers in [-1, 1], or make the env with action_mode='broadcast'")
@@ -675,6 +677,12 @@ class NCSCore:
         infos["broadcasts_total"] = total
         infos.update(self.channel_infos())
         return infos
+
+    @property
+    def info_keys(self) -> tuple[str, ...]:
+        """The keys of every step's (and reset's) infos, in order: the arrays of
+        ``finish_step``, then :data:`CHANNEL_INFO_KEYS` under a channel."""
+        return tuple(_INFO_ROWS) + (CHANNEL_INFO_KEYS if self.cfg.channel is not None else ())
 
     def channel_infos(self) -> dict:
         """Per agent (B, N), under a channel: its packets sent, delivered and lost this episode

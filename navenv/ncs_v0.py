@@ -19,7 +19,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from navenv import _env_kernel as EK
-from navenv.env_core import _BOOL_THRESHOLD, NCSConfig, NCSCore
+from navenv.env_core import _BOOL_THRESHOLD, CHANNEL_INFO_KEYS, NCSConfig, NCSCore
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
 from navenv.simulator import Signals
 
@@ -37,8 +37,6 @@ def batched_env(num_envs: int = 1, **kwargs) -> NCSCore:
 #: The per-agent info keys of every step and reset (``error_bound_a_posteriori`` besides).
 _AGENT_INFO_KEYS = ("broadcasts", "broadcasts_total", "nav_ideal_error", "real_nav_error",
                     "diverged", "time")
-#: Added under a channel (see ``NCSCore.channel_infos``).
-_CHANNEL_INFO_KEYS = ("packets_sent", "packets_delivered", "packets_lost", "held_age_mean")
 
 
 class NCSParallelEnv(ParallelEnv):
@@ -229,7 +227,7 @@ class NCSParallelEnv(ParallelEnv):
         a-posteriori bound (the same keys at reset as at every step)."""
         bound = self.core.error_bound(0)
         rows = {key: arr[0].tolist() for key, arr in info.items()
-                if key in _AGENT_INFO_KEYS or key in _CHANNEL_INFO_KEYS}  # fmt: skip
+                if key in _AGENT_INFO_KEYS or key in CHANNEL_INFO_KEYS}  # fmt: skip
         index = self._index
         out = {}
         for a in self.agents:

@@ -37,9 +37,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
-from navenv.env_core import _INFO_ROWS, NCSConfig, NCSCore
+from navenv.env_core import NCSConfig, NCSCore
 from navenv.errors import ArgumentTypeError, InvalidArgumentError
-from navenv.ncs_v0 import _CHANNEL_INFO_KEYS
 
 __all__ = ["GROUP", "NCSTorchRLEnv", "torchrl_env"]
 
@@ -83,9 +82,7 @@ class NCSTorchRLEnv(EnvBase):
         self.categorical_actions = bool(categorical_actions)
         self.return_state = bool(return_state)
         self._threshold = self.core.cfg.action_mode == "threshold"
-        self._info_keys = tuple(_INFO_ROWS) + (
-            _CHANNEL_INFO_KEYS if self.core.cfg.channel is not None else ()
-        )
+        self._info_keys = self.core.info_keys
         self._last = None  # the latest output as numpy arrays (what a partial reset keeps)
         self._make_specs()
         if seed is not None:
