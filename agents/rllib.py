@@ -7,7 +7,7 @@ modules of its ``checkpoint`` (``RLModule.from_checkpoint`` on
 module reads only that agent's observation (decentralized execution) and acts with its
 deterministic action: the Gaussian's mean clipped to ``[-1, 1]`` in threshold mode (RLlib's
 ``normalize_actions`` maps ``[-1, 1]`` onto the env's Box, which here is ``[-1, 1]`` itself), the
-most likely decision in broadcast mode. Needs ``ray[rllib]`` (see the README).
+most likely decision in broadcast mode. Needs ``ray[rllib]`` (docs/ray.md).
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ class RLlibPolicy(Policy):
         except ImportError as exc:
             raise InvalidArgumentError(
                 "rllib: loading an RLlib policy needs ray[rllib] (pip install torch==2.13.0 "
-                "'ray[rllib]==2.61.*', see the README)"
+                "'ray[rllib]==2.61.*', see docs/ray.md)"
             ) from exc
         ckpt = run / meta["checkpoint"]
         modules = {}

@@ -250,7 +250,7 @@ def _comm_cost(value) -> tuple[float, tuple | None]:
 
 #: Default price of one broadcast (per agent, in units of the navigator-ideal error): chosen so
 #: that the best constant epsilon of the event trigger on the paper scenario lies well inside
-#: [eps_min, eps_max] (see the README's reward curve).
+#: [eps_min, eps_max] (``python -m train.reward_curve``).
 DEFAULT_COMM_COST = 0.5
 
 

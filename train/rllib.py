@@ -22,7 +22,7 @@ module of each agent, env keywords, the training history and the versions) and, 
 
 Install: ``ray[rllib]`` pins ``gymnasium==1.2.2`` (the rest of the project needs only
 ``gymnasium>=1.0``): ``pip install torch==2.13.0 "ray[rllib]==2.61.*"`` then ``pip install -e
-".[train]"`` in a venv of its own (the README's RLlib section).
+".[train]"`` in a venv of its own (docs/ray.md).
 """
 
 from __future__ import annotations
