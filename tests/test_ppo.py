@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -50,6 +51,17 @@ def test_two_runs_same_seed_bit_identical(tmp_path):
     e1 = json.loads((d1 / "evaluations.json").read_text())
     e2 = json.loads((d2 / "evaluations.json").read_text())
     assert e1 == e2 and [e["timesteps"] for e in e1] == [0, 256, 512]
+    # train.evaluate's metric names, in the evaluations and the baselines alike.
+    names = ("return_mean", "broadcast_rate", "nav_ideal_error_mean", "nav_ideal_error_transient",
+             "nav_ideal_error_steady", "diverged_fraction", "return_mean_ci95")  # fmt: skip
+    base = json.loads((d1 / "baselines.json").read_text())
+    for row in (e1[-1], base["best"], *base["rows"]):
+        assert set(names) <= set(row) and not {"nav_ideal_error", "diverged_frac"} & set(row)
+    ends = [(r["policy"], r["eps"]) for r in base["rows"]][::14]  # the grid's 15 points
+    assert ends == [("event:0.01@threshold", 0.01), ("event:2@threshold", 2.0)]
+    # The evaluations read the live VecNormalize statistics and leave them training.
+    vn = pickle.loads((d1 / "vecnormalize.pkl").read_bytes())
+    assert vn.training and vn.obs_rms.count >= 512
 
     # The run folder.
     for name in ("model.zip", "config.json", "seed.txt", "vecnormalize.pkl", "run.json",
@@ -71,6 +83,22 @@ def test_different_seed_differs(tmp_path):
     p1 = PPO.load(d1 / "model.zip", device="cpu").policy.state_dict()
     p2 = PPO.load(d2 / "model.zip", device="cpu").policy.state_dict()
     assert not all(torch.equal(p1[k], p2[k]) for k in p1)
+
+
+def test_the_last_evaluation_is_train_evaluate_of_the_saved_model(tmp_path):
+    """Evaluated at the start and the end only: the last entry is what ``train.evaluate`` gives
+    the saved model (and its VecNormalize statistics) on the same held-out episodes."""
+    from train.evaluate import EVAL_SEED, evaluate
+
+    d = train(_tiny(tmp_path / "r", total_timesteps=256, eval_every=0, checkpoint_every=0,
+                    baselines=False))  # fmt: skip
+    last = json.loads((d / "evaluations.json").read_text())[-1]
+    assert last["timesteps"] == 256
+    name = f"sb3:{d / 'model.zip'}"
+    res = evaluate([name], episodes=2, seed=EVAL_SEED, max_cycles=8, comm_cost=0.5)[name]
+    for k in ("return_mean", "broadcast_rate", "nav_ideal_error_mean", "real_nav_error_max",
+              "diverged_fraction"):  # fmt: skip
+        assert last[k] == res[k], k
 
 
 def test_broadcast_mode_without_normalisation(tmp_path):

@@ -30,6 +30,7 @@ from test_reliability_determinism import (  # noqa: E402
 )
 
 import train.ppo as ppo  # noqa: E402
+import train.ppo_checkpoint as ppo_checkpoint  # noqa: E402
 from navenv.errors import InvalidArgumentError, NavenvError  # noqa: E402
 from train.ppo import (  # noqa: E402
     CheckpointError,
@@ -165,11 +166,12 @@ def test_missing_checkpoint(tmp_path, full):
 
 
 def _damaged(raw: bytes) -> dict[str, tuple[bytes, str]]:
-    header = raw[: raw.index(b"\n", len(ppo._CHECKPOINT_MAGIC)) + 1]
+    magic = ppo_checkpoint._CHECKPOINT_MAGIC
+    header = raw[: raw.index(b"\n", len(magic)) + 1]
     flipped = bytearray(raw)
     flipped[(len(header) + len(raw)) // 2] ^= 0x01
     junk = pickle.dumps(["not", "a", "checkpoint"])
-    forged = ppo._CHECKPOINT_MAGIC + hashlib.sha256(junk).hexdigest().encode() + b"\n" + junk
+    forged = magic + hashlib.sha256(junk).hexdigest().encode() + b"\n" + junk
     return {"truncated": (raw[: len(raw) // 2], "damaged"),
             "flipped": (bytes(flipped), "damaged"),
             "header only": (header, "damaged"),

@@ -2,9 +2,10 @@
 keyword argument silently.
 
 The public API is walked (``navenv.__all__`` and its submodules, the environment modules,
-``agents.*``, ``train.evaluate``, ``train.ppo``, ``train.vecenv``: their ``__all__``). Every
-public function and class constructor, every alternative constructor (class- and
-staticmethods) and every public method that takes ``**kwargs`` is called with minimal valid
+``agents.*``, ``train.evaluate``, ``train.ppo`` with ``train.ppo_config`` and
+``train.ppo_checkpoint``, ``train.vecenv``: their ``__all__``). Every public function and class
+constructor, every alternative constructor (class- and staticmethods) and every public method
+that takes ``**kwargs`` is called with minimal valid
 arguments from the table below plus ``bogus_kwarg=1``, and must raise ``TypeError`` (a subclass
 such as :class:`navenv.errors.ArgumentTypeError` is fine). Python raises that by itself for a
 signature without ``**kwargs`` (before the body runs, so those calls are cheap and have no side
@@ -32,7 +33,7 @@ MODULES = (
     "navenv.triggers", "navenv.network", "navenv.simulator", "navenv.analysis", "navenv.channels",
     "navenv.scenarios", "navenv.ncs_v0", "navenv.env_core", "navenv.errors", "agents",
     "agents.base", "agents.baselines", "agents.sb3", "agents.spec", "train.evaluate",
-    "train.ppo", "train.vecenv",
+    "train.ppo", "train.ppo_config", "train.ppo_checkpoint", "train.vecenv",
 )  # fmt: skip
 PROJECT = ("navenv", "agents", "train")
 
@@ -378,6 +379,10 @@ def _cases() -> dict:
                                                  "event:0.01..2:3"),
         "agents.spec.sweep_names": lambda: _call(_obj("agents.spec.sweep_names"),
                                                  "event:0.01..2:3"),
+        # (binding fails first: nothing is registered)
+        "agents.spec.register_policy_loader": lambda: _call(
+            _obj("agents.spec.register_policy_loader"), "kwargs_test_never", lambda path: None
+        ),
         # train.evaluate (binding fails first: no evaluation, plot or file is made)
         "train.evaluate.Envelope": lambda: _call(_obj("train.evaluate.Envelope"), []),
         "train.evaluate.envelope": lambda: _call(_obj("train.evaluate.envelope"), _results()),
@@ -391,28 +396,30 @@ def _cases() -> dict:
                                                   "never-written.csv"),
         "train.evaluate.write_json": lambda: _call(_obj("train.evaluate.write_json"), {},
                                                    "never-written.json"),
-        # train.ppo (binding fails first: nothing is trained or written)
-        "train.ppo.PPOConfig": lambda: _call(_obj("train.ppo.PPOConfig")),
-        "train.ppo.CheckpointError": lambda: _call(_obj("train.ppo.CheckpointError"), "msg"),
-        "train.ppo.CheckpointNotFoundError": lambda: _call(
-            _obj("train.ppo.CheckpointNotFoundError"), "msg"
+        # train.ppo, train.ppo_config, train.ppo_checkpoint (binding fails first: nothing is
+        # trained or written)
+        "train.ppo_config.PPOConfig": lambda: _call(_obj("train.ppo_config.PPOConfig")),
+        "train.ppo_checkpoint.CheckpointError": lambda: _call(
+            _obj("train.ppo_checkpoint.CheckpointError"), "msg"
         ),
-        "train.ppo.load_checkpoint": lambda: _call(_obj("train.ppo.load_checkpoint"), "none"),
+        "train.ppo_checkpoint.CheckpointNotFoundError": lambda: _call(
+            _obj("train.ppo_checkpoint.CheckpointNotFoundError"), "msg"
+        ),
+        "train.ppo_checkpoint.load_checkpoint": lambda: _call(
+            _obj("train.ppo_checkpoint.load_checkpoint"), "none"
+        ),
         "train.ppo.resume": lambda: _call(_obj("train.ppo.resume"), "none"),
         "train.ppo.analytic_baselines": lambda: _call(_obj("train.ppo.analytic_baselines"),
                                                       _obj("train.ppo.PPOConfig")()),
-        "train.ppo.build_parser": lambda: _call(_obj("train.ppo.build_parser")),
-        "train.ppo.constant_eps_baselines": lambda: _call(
-            _obj("train.ppo.constant_eps_baselines"), _core(), 0
+        "train.ppo_config.build_parser": lambda: _call(_obj("train.ppo_config.build_parser")),
+        "train.ppo_config.env_kwargs": lambda: _call(_obj("train.ppo_config.env_kwargs"),
+                                                     _obj("train.ppo.PPOConfig")()),
+        "train.ppo_config.field_docs": lambda: _call(_obj("train.ppo_config.field_docs")),
+        "train.ppo_config.load_config_file": lambda: _call(
+            _obj("train.ppo_config.load_config_file"), "no-such-file.toml"
         ),
-        "train.ppo.env_kwargs": lambda: _call(_obj("train.ppo.env_kwargs"),
-                                              _obj("train.ppo.PPOConfig")()),
-        "train.ppo.evaluate_core": lambda: _call(_obj("train.ppo.evaluate_core"), _core(),
-                                                 lambda obs: np.zeros((1, 4, 1)), 0),
-        "train.ppo.load_config_file": lambda: _call(_obj("train.ppo.load_config_file"),
-                                                    "no-such-file.toml"),
         "train.ppo.main": lambda: _call(_obj("train.ppo.main"), ["--total-timesteps", "1"]),
-        "train.ppo.parse_config": lambda: _call(_obj("train.ppo.parse_config"), []),
+        "train.ppo_config.parse_config": lambda: _call(_obj("train.ppo_config.parse_config"), []),
         "train.ppo.train": lambda: _call(_obj("train.ppo.train"), _obj("train.ppo.PPOConfig")()),
         # train.vecenv
         "train.vecenv.vec_env_state": lambda: _call(_obj("train.vecenv.vec_env_state"), None),

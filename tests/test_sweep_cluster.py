@@ -136,7 +136,8 @@ def test_worker_killed_by_pid_while_running(cluster, undisturbed, tmp_path):
     Tune retries the trial, and every row equals the undisturbed sweep's."""
     out = _with_references(tmp_path / "out", undisturbed)
     attempts, hold = tmp_path / "attempts.log", tmp_path / "hold"
-    proc = _driver([*EXAMPLE, "--out", str(out), "--max-failures", "2"], cluster,
+    half = ["--seeds", "0", "1", "--comm-cost", "0.25", *TINY]  # 2 of the 4 trials
+    proc = _driver([*half, "--out", str(out), "--max-failures", "2"], cluster,
                    {S.ATTEMPT_LOG_ENV: str(attempts), S.HOLD_ONCE_ENV: str(hold)})  # fmt: skip
     pid_file = tmp_path / "hold.pid"
     _wait_for(pid_file.exists, what="the held trial")
@@ -146,7 +147,7 @@ def test_worker_killed_by_pid_while_running(cluster, undisturbed, tmp_path):
     _finish(proc)
     assert _lines(attempts).count(key) == 2  # killed once, retried once
     rows, ref = _rows(out), _rows(undisturbed)
-    assert sorted(rows) == sorted(ref)
+    assert len(rows) == 2 and set(rows) <= set(ref)
     for k, r in rows.items():
         assert _metrics(r) == _metrics(ref[k]), k
 
@@ -156,17 +157,18 @@ def test_driver_killed_mid_sweep_then_resumed(cluster, undisturbed, tmp_path):
     trials without a row, and the results equal the undisturbed sweep's."""
     out = _with_references(tmp_path / "out", undisturbed)
     first, second = tmp_path / "attempts1.log", tmp_path / "attempts2.log"
-    proc = _driver([*EXAMPLE, "--out", str(out), "--max-concurrent", "1"], cluster,
+    half = ["--seeds", "0", "1", "--comm-cost", "0.5", *TINY]  # the other 2 trials
+    proc = _driver([*half, "--out", str(out), "--max-concurrent", "1"], cluster,
                    {S.ATTEMPT_LOG_ENV: str(first)})  # fmt: skip
     trials = out / "trials"
     _wait_for(lambda: trials.is_dir() and any(trials.glob("*.json")), what="a first row")
     proc.kill()
     proc.communicate(timeout=60)
     done = {p.stem for p in trials.glob("*.json")}
-    assert 1 <= len(done) < 4 and not (out / "results.json").exists()
+    assert len(done) == 1 and not (out / "results.json").exists()
     _finish(_driver(["--resume", str(out)], cluster, {S.ATTEMPT_LOG_ENV: str(second)}))
     rows, ref = _rows(out), _rows(undisturbed)
-    assert sorted(rows) == sorted(ref)
+    assert len(rows) == 2 and set(rows) <= set(ref)
     for k, r in rows.items():
         assert _metrics(r) == _metrics(ref[k]), k
-    assert set(_lines(second)) == set(ref) - done  # only the trials without a row ran again
+    assert set(_lines(second)) == set(rows) - done  # only the trial without a row ran again

@@ -18,7 +18,7 @@ copies, each agent of each copy an SB3 sub-env, wrapped in ``VecMonitor`` and, w
 ``model.zip``          the final model (``PPO.load``)
 ``vecnormalize.pkl``   the final normalisation statistics (with ``normalize``)
 ``evaluations.json``   every periodic evaluation (held-out seeds, deterministic policy)
-``baselines.json``     analytic baselines on the same episodes and reward weights
+``baselines.json``     the constant-eps and analytic baselines on the same episodes
 ``checkpoints/``       ``model_<steps>_steps.zip`` (+ ``vecnormalize_<steps>_steps.pkl``): the
                        weights; ``resume_<steps>_steps.pkl``: everything to resume from
 ``tb/``                TensorBoard logs (``eval/*`` holds the periodic evaluations)
@@ -26,6 +26,21 @@ copies, each agent of each copy an SB3 sub-env, wrapped in ``VecMonitor`` and, w
 
 Files are written atomically (a temporary file, then ``os.replace``). Two runs with the same
 configuration on the same machine give bit-identical parameters.
+
+**Evaluation.** At the start, every ``eval_every`` timesteps and at the end, the deterministic
+policy (the live model, observations normalised by the live VecNormalize statistics) runs
+``eval_episodes`` held-out episodes through :func:`train.evaluate.run_episodes` on an
+evaluation core of its own (episode b seeded ``eval_seed + b``, the same episodes every time;
+the training env and the global random generators are not touched). Each entry of
+``evaluations.json`` is ``timesteps`` and :func:`train.evaluate.summarize`'s metrics, under
+train.evaluate's names: ``return_mean``, ``broadcast_rate``, ``nav_ideal_error_mean``,
+``nav_ideal_error_max``, ``nav_ideal_error_transient`` / ``_steady`` (split at
+``train.evaluate.TRANSIENT`` = 2 s), ``real_nav_error_mean``, ... each with its 95% interval
+``*_ci95``, and ``diverged_fraction``; the scalars are logged as ``eval/<name>``. The baselines
+(``baselines`` on) are :func:`train.evaluate.evaluate` of sweeps on the same episodes: the
+constant-threshold event trigger on a grid over ``[eps_min, eps_max]`` in the run's action
+mode (``rows``, the best by return as ``best``) and ``baseline_sweeps`` (``analytic``, the best
+as ``best_analytic``), each row with the same metrics.
 
 **Checkpoints and resuming.** Every ``checkpoint_every`` timesteps, at the first rollout
 boundary after that many (after PPO's update, before the next rollout is collected, where
@@ -41,44 +56,52 @@ it ends with parameters, optimizer state, evaluations and checkpoints bit-identi
 that was never stopped. On the command line the other fields default to the checkpoint's
 configuration; the fields that shape training must equal it (``CheckpointError`` names the
 ones that differ). A checkpoint is a pickle: resume only from files you trust.
+
+The configuration, its command line and TOML files are :mod:`train.ppo_config`; the checkpoint
+file and the state in it :mod:`train.ppo_checkpoint`; this module is the training loop, and
+re-exports their public names.
 """
 
 from __future__ import annotations
 
-import argparse
-import ast
 import dataclasses
 import datetime as _dt
-import hashlib
 import importlib.util
 import io
-import inspect
-import itertools
 import json
 import math
-import os
 import pickle
 import random
-import re
 import shutil
 import sys
-import types
-import typing
 import warnings
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from navenv.errors import InvalidArgumentError
+from agents.sb3 import SB3Policy
+from train.evaluate import TRANSIENT, evaluate, run_episodes, summarize
 from train.files import atomic_write, json_default
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from train.ppo_checkpoint import (
+    CheckpointError,
+    CheckpointNotFoundError,
+    _check_resumable,
+    _checkpoint_run_dir,
+    _checkpoint_state,
+    _restore,
+    _write_checkpoint,
+    load_checkpoint,
+)
+from train.ppo_config import (
+    PPOConfig,
+    _checkpoint_defaults,
+    build_parser,
+    env_kwargs,
+    load_config_file,
+    parse_config,
+)
+from train.ppo_config import DEFAULT_SWEEPS, EVAL_SEED, field_docs  # noqa: F401 - as before
 
 __all__ = [
     "CheckpointError",
@@ -86,9 +109,7 @@ __all__ = [
     "PPOConfig",
     "analytic_baselines",
     "build_parser",
-    "constant_eps_baselines",
     "env_kwargs",
-    "evaluate_core",
     "load_checkpoint",
     "load_config_file",
     "main",
@@ -100,378 +121,11 @@ __all__ = [
 #: Files and folders a run writes; ``--overwrite`` removes exactly these from the run folder.
 RUN_ARTIFACTS = ("config.json", "run.json", "seed.txt", "model.zip", "vecnormalize.pkl",
                  "evaluations.json", "baselines.json", "checkpoints", "tb")  # fmt: skip
-#: First seed of the held-out evaluation episodes (train.evaluate's convention: evaluation seeds
-#: start at 10**6, training seeds stay below).
-EVAL_SEED = 1_000_000
-#: Analytic families evaluated by ``train.evaluate`` at the start of a run (``baseline_sweeps``).
-DEFAULT_SWEEPS = ("event:0.01..2:12", "decaying:0.02..0.5:6,1,0.5", "state:0.02..0.5:6,0.2")
-
-
-class CheckpointError(InvalidArgumentError):
-    """A checkpoint cannot be resumed from: not a train.ppo checkpoint, damaged, or of a
-    different configuration. The message names the file."""
-
-
-class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
-    """The checkpoint to resume from does not exist (or a folder holds none)."""
-
-
-@dataclass
-class PPOConfig:
-    """Configuration of a PPO run (every field is a command-line flag and a TOML key)."""
-
-    # -- run ------------------------------------------------------------------------------
-    total_timesteps: int = 1_000_000
-    """Environment steps to train for, counted per agent (SB3's timesteps: copies x agents x
-    decisions)."""
-    seed: int = 0
-    """Seed of everything: Python, NumPy, torch, SB3 and the training environment."""
-    run_dir: str | None = None
-    """Run folder; default ``runs/<scenario>-<action_mode>-s<seed>-<date-time>`` (when resuming:
-    the checkpoint's run folder)."""
-    resume_from: str | None = None
-    """Resume from this checkpoint (``RUN/checkpoints/resume_<steps>_steps.pkl``, its
-    ``model_<steps>_steps.zip``, or a run folder for its newest): the run continues to
-    total_timesteps and ends bit-identical to one that was never stopped. The fields that shape
-    training must equal the checkpoint's (on the command line they default to them)."""
-    overwrite: bool = False
-    """Allow a non-empty run folder: the files of an earlier run are removed first."""
-    progress_bar: bool = True
-    """Show SB3's progress bar (only when tqdm and rich are installed)."""
-    torch_threads: int = 1
-    """``torch.set_num_threads``: intra-op threads of the policy (bit-identical runs need the
-    same value)."""
-    device: str = "cpu"
-    """torch device of the policy."""
-    verbose: int = 0
-    """SB3 verbosity (0: silent, 1: training statistics on stdout)."""
-    # -- environment ----------------------------------------------------------------------
-    num_envs: int = 16
-    """Network copies stepped together by the batched core (SB3 sees copies x agents
-    sub-envs)."""
-    threads: int = 1
-    """Integrator threads of the core (results do not depend on it)."""
-    action_mode: str = "threshold"
-    """``threshold`` (each decision sets the event threshold) or ``broadcast`` (each decision
-    broadcasts or not)."""
-    scenario: str | None = "paper"
-    """Scenario name (navenv.scenarios); ``none`` builds the network from ``graph``,
-    ``num_agents`` and ``uncertainty`` directly."""
-    uncertainty: str | None = None
-    """Uncertainty name (e.g. ``quadratic``, ``paper_I``, ``paper_II``); None: the default."""
-    num_agents: int | None = None
-    """Number of agents (scenarios that take it, or ``scenario none``); None: the default."""
-    graph: str | None = None
-    """Graph name (scenarios that take it, or ``scenario none``); None: the default."""
-    decision_period: float | None = None
-    """Seconds between decisions; None: the environment's default (0.05)."""
-    max_cycles: int | None = None
-    """Decisions per episode; None: the environment's horizon (10 s)."""
-    comm_cost: float | None = None
-    """Price of one broadcast in the reward; None: the environment's default."""
-    error_weight: float | None = None
-    """Weight of the navigator-ideal error in the reward; None: the environment's default."""
-    channel: str | None = None
-    """Communication channel (navenv.channels name, e.g. ``delay:0.05+bernoulli:0.2``); None:
-    every broadcast arrives at once."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Further environment keywords (``reward_scope``, ``eps_min``, ``horizon``,
-    ``scenario_kwargs``, ...); JSON on the command line, a table in TOML."""
-    # -- PPO ------------------------------------------------------------------------------
-    learning_rate: float = 3e-4
-    """Adam learning rate."""
-    n_steps: int = 64
-    """Steps per sub-env per rollout (a rollout holds n_steps x copies x agents samples)."""
-    batch_size: int = 1024
-    """Minibatch size."""
-    n_epochs: int = 10
-    """Passes over each rollout."""
-    gamma: float = 0.99
-    """Discount factor."""
-    gae_lambda: float = 0.95
-    """GAE lambda."""
-    clip_range: float = 0.2
-    """PPO clipping parameter."""
-    ent_coef: float = 0.0
-    """Entropy bonus coefficient."""
-    vf_coef: float = 0.5
-    """Value loss coefficient."""
-    max_grad_norm: float = 0.5
-    """Gradient clipping norm."""
-    net_arch: list[int] = field(default_factory=lambda: [64, 64])
-    """Hidden layer sizes of the policy and value networks (separate networks)."""
-    log_std_init: float = -0.5
-    """Initial log standard deviation of the Gaussian policy (threshold mode)."""
-    normalize: bool = True
-    """Wrap in VecNormalize (running mean / std of observations and of discounted returns)."""
-    # -- evaluation and checkpoints -------------------------------------------------------
-    eval_every: int = 100_000
-    """Evaluate the deterministic policy every this many timesteps (0: only at the start and
-    the end)."""
-    eval_episodes: int = 16
-    """Episodes per evaluation (batched copies of the evaluation core)."""
-    eval_seed: int = EVAL_SEED
-    """First seed of the held-out evaluation episodes (episode b draws from eval_seed + b; the
-    same episodes for every run, disjoint from the training copies' seeds)."""
-    baselines: bool = True
-    """Evaluate analytic baselines on the evaluation episodes at the start (a constant-eps grid,
-    and ``baseline_sweeps`` when train.evaluate is available); logged as eval/baseline_*."""
-    baseline_sweeps: list[str] = field(default_factory=lambda: list(DEFAULT_SWEEPS))
-    """Sweeps of analytic families for train.evaluate (its FAMILY:LO..HI:COUNT grammar);
-    ``none`` for only the built-in constant-eps grid."""
-    checkpoint_every: int = 200_000
-    """Save a checkpoint every this many timesteps (0: none)."""
-
-    # -- helpers ----------------------------------------------------------------------------
-    def validate(self) -> PPOConfig:
-        """Raise ValueError for an impossible configuration; returns self."""
-        pos = ("total_timesteps", "num_envs", "threads", "n_steps", "batch_size", "n_epochs",
-               "eval_episodes", "torch_threads")  # fmt: skip
-        for name in pos:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}: expected a positive int, got {v!r}")
-        for name in ("eval_every", "checkpoint_every", "seed", "verbose", "eval_seed"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name}: expected a non-negative int, got {v!r}")
-        if self.action_mode not in ("threshold", "broadcast"):
-            raise ValueError(
-                f"action_mode: expected 'threshold' or 'broadcast', got {self.action_mode!r}"
-            )
-        if not (0.0 < self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
-            raise ValueError(f"gamma in (0, 1] and gae_lambda in [0, 1] required, got "
-                             f"{self.gamma}, {self.gae_lambda}")  # fmt: skip
-        if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
-            raise ValueError(f"learning_rate: expected a positive number, got {self.learning_rate}")
-        if not self.net_arch or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
-                                    for h in self.net_arch):  # fmt: skip
-            raise ValueError(f"net_arch: expected positive layer sizes, got {self.net_arch!r}")
-        if not isinstance(self.env_kwargs, dict):
-            raise ValueError(f"env_kwargs: expected a table / dict, got {self.env_kwargs!r}")
-        if (self.seed < self.eval_seed + self.eval_episodes
-                and self.eval_seed < self.seed + self.num_envs):  # fmt: skip
-            raise ValueError(
-                f"the training copies' seeds [{self.seed}, {self.seed + self.num_envs}) overlap "
-                f"the evaluation seeds [{self.eval_seed}, {self.eval_seed + self.eval_episodes}): "
-                f"keep training seeds below {self.eval_seed - self.num_envs + 1} or move "
-                "--eval-seed"
-            )
-        if self.baseline_sweeps == ["none"]:
-            self.baseline_sweeps = []
-        if isinstance(self.resume_from, os.PathLike):
-            self.resume_from = os.fspath(self.resume_from)
-        if self.resume_from is not None and not isinstance(self.resume_from, str):
-            raise ValueError(f"resume_from: expected a path, got {self.resume_from!r}")
-        clash = sorted(set(self.env_kwargs) & set(_ENV_FIELDS))
-        if clash:
-            raise ValueError(f"env_kwargs: set {clash} with their own options, not in env_kwargs")
-        return self
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-
-#: Config fields that are environment keywords (they may not also appear in env_kwargs).
-_ENV_FIELDS = ("action_mode", "scenario", "uncertainty", "num_agents", "graph", "decision_period",
-               "max_cycles", "comm_cost", "error_weight", "channel")  # fmt: skip
-
-
-# -- command line and TOML ----------------------------------------------------------------------
-def field_docs(cls=PPOConfig) -> dict[str, str]:
-    """The docstring under each field of a dataclass (read from its source)."""
-    try:
-        tree = ast.parse(inspect.getsource(cls))
-    except (OSError, TypeError):  # pragma: no cover - source unavailable (frozen app)
-        return {}
-    body = tree.body[0].body
-    docs = {}
-    for node, nxt in itertools.pairwise(body):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-                and isinstance(nxt.value.value, str)):  # fmt: skip
-            docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
-
-
-def _field_types() -> dict[str, Any]:
-    return typing.get_type_hints(PPOConfig)
-
-
-def _split_optional(tp) -> tuple[Any, bool]:
-    """``(inner type, is optional)`` for ``X | None``."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if len(args) == 1 and len(typing.get_args(tp)) == 2:
-            return args[0], True
-    return tp, False
-
-
-def _coerce(name: str, value, tp):
-    """Check / convert a TOML or JSON value for field ``name`` of type ``tp``."""
-    inner, optional = _split_optional(tp)
-    if value is None or (optional and isinstance(value, str) and value.lower() == "none"):
-        if optional:
-            return None
-        raise ValueError(f"{name}: may not be none")
-    origin = typing.get_origin(inner)
-    if inner is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{name}: expected true or false, got {value!r}")
-        return value
-    if inner is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{name}: expected an integer, got {value!r}")
-        return value
-    if inner is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"{name}: expected a number, got {value!r}")
-        return float(value)
-    if inner is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{name}: expected a string, got {value!r}")
-        return value
-    if origin is list:
-        (item,) = typing.get_args(inner)
-        if not isinstance(value, list | tuple):
-            raise ValueError(f"{name}: expected a list, got {value!r}")
-        return [_coerce(f"{name}[{k}]", v, item) for k, v in enumerate(value)]
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ValueError(f"{name}: expected a table, got {value!r}")
-        return dict(value)
-    raise TypeError(f"{name}: unsupported field type {tp!r}")  # pragma: no cover
-
-
-def _cli_type(name: str, tp) -> Callable[[str], Any]:
-    inner, optional = _split_optional(tp)
-
-    def convert(text: str):
-        if optional and text.lower() == "none":
-            return None
-        if inner is int:
-            return int(text)
-        if inner is float:
-            return float(text)
-        if typing.get_origin(inner) is dict:
-            value = json.loads(text)
-            if not isinstance(value, dict):
-                raise ValueError("expected a JSON object")
-            return value
-        return text
-
-    convert.__name__ = getattr(inner, "__name__", name)
-    return convert
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """One flag per :class:`PPOConfig` field (defaults suppressed: unset flags stay unset)."""
-    ap = argparse.ArgumentParser(
-        prog="python -m train.ppo", description=(__doc__ or "").splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter, argument_default=argparse.SUPPRESS,
-    )  # fmt: skip
-    ap.add_argument("--config", metavar="FILE", help="TOML file of field values (the flags "
-                    "override it)")  # fmt: skip
-    ap.add_argument("--plugin", action="append", metavar="MODULE",
-                    help="import MODULE first, for the scenarios, uncertainties and channels it "
-                    "registers (repeatable; navenv.plugins)")  # fmt: skip
-    docs = field_docs()
-    hints = _field_types()
-    for f in dataclasses.fields(PPOConfig):
-        flag = "--" + f.name.replace("_", "-")
-        tp = hints[f.name]
-        inner, optional = _split_optional(tp)
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        help_ = docs.get(f.name, "") + f" (default: {default!r})"
-        help_ = help_.replace("%", "%%")
-        if inner is bool:
-            ap.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, help=help_)
-        elif typing.get_origin(inner) is list:
-            (item,) = typing.get_args(inner)
-            ap.add_argument(flag, dest=f.name, nargs="+", type=item,
-                            metavar="N" if item is int else "SPEC", help=help_)  # fmt: skip
-        else:
-            metavar = "JSON" if typing.get_origin(inner) is dict else f.name.upper()
-            ap.add_argument(flag, dest=f.name, type=_cli_type(f.name, tp), metavar=metavar,
-                            help=help_ + (" ('none' for None)" if optional else ""))  # fmt: skip
-    return ap
-
-
-def load_config_file(path) -> dict:
-    """Field values from a TOML file (keys are field names, ``-`` or ``_``), checked."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            raw = tomllib.load(fh)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"--config: no such file {str(path)!r}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"--config {path}: not valid TOML: {exc}") from None
-    hints = _field_types()
-    out = {}
-    for key, value in raw.items():
-        name = key.replace("-", "_")
-        if name not in hints:
-            raise ValueError(f"--config {path}: unknown key {key!r}; valid are {sorted(hints)}")
-        out[name] = _coerce(name, value, hints[name])
-    return out
-
-
-def parse_config(argv: list[str] | None = None) -> PPOConfig:
-    """A :class:`PPOConfig` from the command line (defaults < ``--config`` TOML < flags)."""
-    ap = build_parser()
-    ns = vars(ap.parse_args(argv))
-    from navenv.plugins import load_plugins
-
-    try:
-        load_plugins(ns.pop("plugin", None) or ())
-    except InvalidArgumentError as exc:
-        ap.error(str(exc))
-    values: dict[str, Any] = {}
-    cfg_file = ns.pop("config", None)
-    if cfg_file is not None:
-        try:
-            values.update(load_config_file(cfg_file))
-        except (ValueError, FileNotFoundError) as exc:
-            ap.error(str(exc))
-    values.update(ns)
-    resume_from = values.get("resume_from")
-    if resume_from is not None:
-        # Resuming: the checkpoint's configuration is the default of every field.
-        try:
-            saved = load_checkpoint(resume_from)["config"]
-        except CheckpointError as exc:
-            ap.error(str(exc))
-        values = {**_checkpoint_defaults(saved), **values}
-    try:
-        return PPOConfig(**values).validate()
-    except ValueError as exc:
-        ap.error(str(exc))
-        raise  # pragma: no cover - ap.error exits
+#: Grid points of the constant-eps baseline (the event trigger over [eps_min, eps_max]).
+CONST_EPS_POINTS = 15
 
 
 # -- environment --------------------------------------------------------------------------------
-def env_kwargs(cfg: PPOConfig) -> dict:
-    """Keywords of the environment core for ``cfg`` (None fields are left to the env)."""
-    kw = dict(cfg.env_kwargs)
-    pieces = {k: getattr(cfg, k) for k in ("uncertainty", "num_agents", "graph")
-              if getattr(cfg, k) is not None}  # fmt: skip
-    if cfg.scenario is not None:
-        kw["scenario"] = cfg.scenario
-        if pieces:
-            skw = dict(kw.get("scenario_kwargs") or {})
-            skw.update(pieces)
-            kw["scenario_kwargs"] = skw
-    else:
-        kw.update(pieces)
-    kw["action_mode"] = cfg.action_mode
-    for k in ("decision_period", "max_cycles", "comm_cost", "error_weight", "channel"):
-        if getattr(cfg, k) is not None:
-            kw[k] = getattr(cfg, k)
-    return kw
-
-
 def _make_core(cfg: PPOConfig, num_envs: int, autoreset: bool):
     from navenv.env_core import NCSCore
 
@@ -495,126 +149,98 @@ def _resolved(cfg: PPOConfig, core, run_dir: Path) -> PPOConfig:
     )  # fmt: skip
 
 
-# -- evaluation ---------------------------------------------------------------------------------
-def evaluate_core(core, act: Callable[[np.ndarray], np.ndarray], seed: int) -> dict:
-    """Run every copy of ``core`` (built with ``autoreset=False``) for one episode with the
-    policy ``act(obs (B, N, D)) -> actions`` from ``reset(seed=seed)``.
+# -- evaluation (train.evaluate) ----------------------------------------------------------------
+class _LiveObsNormalization:
+    """What :class:`agents.sb3.SB3Policy` reads of a VecNormalize (``obs_rms``,
+    ``normalize_obs``), from the training env's live one. SB3Policy sets ``training = False``
+    on what it is given: here on this view, so the training statistics keep updating."""
 
-    Returns the mean over copies of: the episode return per agent, the broadcast rate (per
-    agent per second, the t = 0 broadcasts included), the time mean of the navigator-ideal
-    error over the episode, over ``t <= 2 s`` (transient) and ``t > 2 s`` (steady state; NaN
-    when the horizon is shorter), and the fraction of diverged episodes.
-    """
-    if core.autoreset:
-        raise ValueError("evaluate_core: needs a core built with autoreset=False")
-    obs, info = core.reset(seed=seed)
-    B, N = core.B, core.N
-    ret = np.zeros((B, N))
-    err = np.zeros((B, 2))
-    cnt = np.zeros((B, 2))
-    done = np.zeros(B, dtype=bool)
-    diverged = np.zeros(B, dtype=bool)
-    while not done.all():
-        obs, rew, term, trunc, info = core.step(act(obs))
-        live = ~done
-        ret[live] += rew[live]
-        steady = (info["time"][:, 0] > 2.0 + 1e-9).astype(int)
-        e = info["nav_ideal_error"][:, 0]
-        err[live, steady[live]] += e[live]
-        cnt[live, steady[live]] += 1
-        diverged |= term.any(axis=1)
-        done |= term.any(axis=1) | trunc.any(axis=1)
-    total = info["broadcasts_total"].sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        steady_err = err[:, 1] / cnt[:, 1]
-    return {
-        "return_mean": float(ret.mean()),
-        "return_std": float(ret.mean(axis=1).std()),
-        "broadcast_rate": float(total.mean() / N / core.cfg.horizon),
-        "nav_ideal_error": float((err.sum(axis=1) / cnt.sum(axis=1)).mean()),
-        "nav_ideal_error_transient": float((err[:, 0] / np.maximum(cnt[:, 0], 1)).mean()),
-        "nav_ideal_error_steady": float(np.mean(steady_err)) if np.isfinite(steady_err).all()
-        else float("nan"),
-        "diverged_frac": float(diverged.mean()),
-    }  # fmt: skip
+    training = False
+
+    def __init__(self, vecnorm) -> None:
+        self._vecnorm = vecnorm
+
+    @property
+    def obs_rms(self):
+        return self._vecnorm.obs_rms
+
+    def normalize_obs(self, obs):
+        return self._vecnorm.normalize_obs(obs)
 
 
-def constant_eps_baselines(core, seed: int, eps_grid=None) -> list[dict]:
-    """The constant-threshold event trigger on the evaluation seeds, for each eps of a
-    log-spaced grid: in threshold mode the action of that eps; in broadcast mode a broadcast
-    at a decision instant iff ``||gap||_inf >= eps``. Rows as :func:`evaluate_core`, plus
-    ``eps``."""
-    cfg = core.cfg
-    if eps_grid is None:
-        eps_grid = np.geomspace(cfg.eps_min, cfg.eps_max, 15)
-    rows = []
-    gap = core.layout["gap"]
-    for eps in eps_grid:
-        if cfg.action_mode == "threshold":
-            a = np.full((core.B, core.N, 1), core.action_from_eps(eps), dtype=np.float32)
+def _evaluate_model(model, vecnorm, core, seed: int) -> dict:
+    """train.evaluate's metrics (``summarize``) of ``model``'s deterministic policy, its
+    observations normalised by ``vecnorm`` (None: none), on one episode of every copy of the
+    evaluation ``core`` (``autoreset=False``, reset with ``seed``)."""
+    view = None if vecnorm is None else _LiveObsNormalization(vecnorm)
+    policy = SB3Policy(model, vecnormalize=view, name="ppo")
+    return summarize(run_episodes(policy, core, seed, transient=TRANSIENT))
 
-            def act(obs, a=a):
-                return a
-        else:
-            def act(obs, eps=eps):
-                return (np.abs(obs[:, :, gap]).max(axis=2) >= eps).astype(np.int64)
-        rows.append({"eps": float(eps), **evaluate_core(core, act, seed)})
-    return rows
+
+def _evaluate_sweeps(cfg: PPOConfig, sweeps) -> dict:
+    """``{name: result}`` of :func:`train.evaluate.evaluate` for ``sweeps`` on the run's
+    evaluation episodes, at its environment keywords (reward weights included)."""
+    kw = env_kwargs(cfg)
+    kw.pop("action_mode")  # each sweep runs in its own (or its family's preferred) mode
+    return evaluate([], episodes=cfg.eval_episodes, seed=cfg.eval_seed, sweeps=list(sweeps),
+                    transient=TRANSIENT, threads=cfg.threads, **kw)  # fmt: skip
+
+
+def _row(name: str, result: dict) -> dict:
+    """A baseline row: the policy, its action mode and the metrics of a periodic evaluation."""
+    return {"policy": name, "action_mode": result["action_mode"],
+            **summarize(result["per_episode"])}  # fmt: skip
+
+
+def _constant_eps_sweep(cfg: PPOConfig, core) -> str:
+    """The constant-threshold event trigger at ``CONST_EPS_POINTS`` log-spaced eps over the
+    env's ``[eps_min, eps_max]``, in the run's action mode, as a train.evaluate sweep (threshold
+    mode: the constant action of eps; broadcast mode: a broadcast at a decision instant iff
+    ``||gap||_inf >= eps``)."""
+    lo, hi = float(core.cfg.eps_min), float(core.cfg.eps_max)
+    # The grid points are named with 4 significant digits (agents.spec.sweep_names), and
+    # threshold mode refuses an eps outside [eps_min, eps_max]: keep the rounded ends inside.
+    if float(f"{lo:.4g}") < lo:
+        lo *= 1 + 1e-3
+    if float(f"{hi:.4g}") > hi:
+        hi *= 1 - 1e-3
+    return f"event:{lo!r}..{hi!r}:{CONST_EPS_POINTS}@{cfg.action_mode}"
 
 
 def analytic_baselines(cfg: PPOConfig) -> dict | None:
     """``cfg.baseline_sweeps`` evaluated by ``train.evaluate`` on the evaluation episodes at
     the run's reward weights (each family in its preferred action mode): ``{name: metrics}``,
-    or None when train.evaluate is not available or fails (a warning says why)."""
+    or None when there are none or train.evaluate fails (a warning says why)."""
     if not cfg.baseline_sweeps:
         return None
     try:
-        from train.evaluate import evaluate
-    except ImportError as exc:
-        warnings.warn(f"analytic baselines skipped: train.evaluate unavailable ({exc})",
-                      stacklevel=2)  # fmt: skip
-        return None
-    kw = env_kwargs(cfg)
-    kw.pop("action_mode")
-    try:
-        res = evaluate([], episodes=cfg.eval_episodes, seed=cfg.eval_seed,
-                       sweeps=list(cfg.baseline_sweeps), threads=cfg.threads, **kw)  # fmt: skip
+        res = _evaluate_sweeps(cfg, cfg.baseline_sweeps)
     except Exception as exc:  # a baseline must never stop a training run
         warnings.warn(f"analytic baselines skipped: train.evaluate failed ({exc!r})",
                       stacklevel=2)  # fmt: skip
         return None
-    keys = ("return_mean", "broadcast_rate", "nav_ideal_error_mean", "nav_ideal_error_transient",
-            "nav_ideal_error_steady", "diverged_fraction", "action_mode")  # fmt: skip
-    return {name: {k: r[k] for k in keys if k in r} for name, r in res.items()}
+    return {name: _row(name, r) for name, r in res.items()}
 
 
 def _baselines(cfg: PPOConfig, eval_core) -> dict:
     """Every baseline of a run (``baselines.json``); empty without ``cfg.baselines``."""
     if not cfg.baselines:
         return {}
-    rows = constant_eps_baselines(eval_core, cfg.eval_seed)
-    out: dict[str, Any] = {"seed": cfg.eval_seed, "episodes": cfg.eval_episodes,
-                           "best": max(rows, key=lambda r: r["return_mean"]), "rows": rows}
+    res = _evaluate_sweeps(cfg, [_constant_eps_sweep(cfg, eval_core)])
+    rows = [{"eps": float(r["params"][0]), **_row(name, r)} for name, r in res.items()]
+    out: dict[str, Any] = {
+        "seed": cfg.eval_seed,
+        "episodes": cfg.eval_episodes,
+        "transient": TRANSIENT,
+        "best": max(rows, key=lambda r: r["return_mean"]),
+        "rows": rows,
+    }
     analytic = analytic_baselines(cfg)
     if analytic:
         name = max(analytic, key=lambda k: analytic[k]["return_mean"])
-        out["best_analytic"] = {"policy": name, **analytic[name]}
+        out["best_analytic"] = analytic[name]
         out["analytic"] = analytic
     return out
-
-
-def _policy_act(model, vecnorm, core) -> Callable[[np.ndarray], np.ndarray]:
-    B, N = core.B, core.N
-    shape = (B, N, 1) if core.cfg.action_mode == "threshold" else (B, N)
-
-    def act(obs):
-        flat = obs.reshape(B * N, -1)
-        if vecnorm is not None:
-            flat = vecnorm.normalize_obs(flat)
-        a, _ = model.predict(flat, deterministic=True)
-        return np.asarray(a).reshape(shape)
-
-    return act
 
 
 # -- files --------------------------------------------------------------------------------------
@@ -682,158 +308,10 @@ def _versions() -> dict:
             "navenv": getattr(navenv, "__version__", "unknown")}  # fmt: skip
 
 
-# -- checkpoints --------------------------------------------------------------------------------
-#: First line of a resumable checkpoint; the second is the SHA-256 (hex) of the pickle after it.
-_CHECKPOINT_MAGIC = b"train.ppo resumable checkpoint v1\n"
-#: What a resumable checkpoint holds (a dict pickled after the header).
-_CHECKPOINT_KEYS = ("num_timesteps", "config", "run_info", "baselines", "model_zip", "algo",
-                    "env", "rng", "callbacks", "logger")  # fmt: skip
-#: PPO's attributes that, besides the parameters and the optimizer, determine the rest of a
-#: run. ``model.save`` stores most of them too, but ``PPO.load`` drops ``_last_obs`` (so
-#: ``learn`` would reset the env) and reseeds every generator.
-_ALGO_STATE = ("num_timesteps", "_n_updates", "_current_progress_remaining", "_episode_num",
-               "_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
-               "ep_success_buffer", "observation_space", "action_space")  # fmt: skip
-#: Fields a resumed run may change: where it writes, what it shows, and the core's integrator
-#: threads (results do not depend on them). Every other field must equal the checkpoint's.
-_RESUME_FREE = ("run_dir", "overwrite", "resume_from", "progress_bar", "verbose", "threads")
-_RESUME_FILE = re.compile(r"resume_(\d+)_steps\.pkl")
-_MODEL_FILE = re.compile(r"model_(\d+)_steps\.zip")
-
-
-def _checkpoint_run_dir(path: Path) -> Path:
-    """The run folder a checkpoint file belongs to."""
-    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
-
-
-def _resolve_checkpoint(path) -> Path:
-    """The resumable checkpoint file meant by ``path`` (see ``PPOConfig.resume_from``)."""
-    p = Path(path)
-    if p.is_dir():
-        folder = p / "checkpoints" if (p / "checkpoints").is_dir() else p
-        found = sorted((int(m.group(1)), q) for q in folder.iterdir()
-                       if (m := _RESUME_FILE.fullmatch(q.name)) and q.is_file())  # fmt: skip
-        if not found:
-            raise CheckpointNotFoundError(
-                f"resume_from {str(p)!r}: no resumable checkpoint (resume_<steps>_steps.pkl) in "
-                f"{str(folder)!r}"
-            )
-        return found[-1][1]
-    m = _MODEL_FILE.fullmatch(p.name)
-    if m:
-        q = p.with_name(f"resume_{m.group(1)}_steps.pkl")
-        if not q.is_file():
-            raise CheckpointNotFoundError(
-                f"resume_from {str(p)!r}: a model zip holds only the weights, and the resumable "
-                f"checkpoint next to it, {str(q)!r}, does not exist"
-            )
-        return q
-    if not p.exists():
-        raise CheckpointNotFoundError(f"resume_from {str(p)!r}: no such checkpoint")
-    return p
-
-
-def load_checkpoint(path) -> dict:
-    """Read a resumable checkpoint (``resume_<steps>_steps.pkl``, its ``model_<steps>_steps.zip``
-    or a run folder for the newest) into a dict: ``num_timesteps``, ``config`` (the run's
-    :class:`PPOConfig` as a dict), ``model_zip`` (bytes for ``PPO.load``), the algorithm, env,
-    RNG, callback and logger states, and ``path`` (the file read).
-
-    Raises :class:`CheckpointNotFoundError` when there is no such file, and
-    :class:`CheckpointError` when it is not a checkpoint or is damaged; both name the path.
-    Unpickles the file: load only checkpoints you trust.
-    """
-    p = _resolve_checkpoint(path)
-    where = f"checkpoint {str(p)!r}"
-    try:
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise CheckpointNotFoundError(f"{where}: no such file") from None
-    except OSError as exc:
-        raise CheckpointError(f"{where}: cannot be read ({exc})") from None
-    if not raw.startswith(_CHECKPOINT_MAGIC):
-        hint = (" (a model zip holds only the weights: resume from resume_<steps>_steps.pkl)"
-                if raw[:2] == b"PK" else "")  # fmt: skip
-        raise CheckpointError(f"{where}: not a resumable train.ppo checkpoint{hint}")
-    digest, sep, payload = raw[len(_CHECKPOINT_MAGIC):].partition(b"\n")
-    if not sep or hashlib.sha256(payload).hexdigest().encode() != digest:
-        raise CheckpointError(f"{where}: damaged (truncated or altered: the SHA-256 digest in its "
-                              "header does not match its contents)")  # fmt: skip
-    try:
-        state = pickle.loads(payload)
-    except Exception as exc:  # any unpickling failure is a checkpoint that cannot be used
-        raise CheckpointError(
-            f"{where}: cannot be unpickled ({exc!r}); was it written by other versions of "
-            "navenv, stable-baselines3 or torch?"
-        ) from None
-    missing = [k for k in _CHECKPOINT_KEYS if not isinstance(state, dict) or k not in state]
-    if missing:
-        raise CheckpointError(f"{where}: incomplete, lacks {missing}")
-    state["path"] = str(p)
-    return state
-
-
-def _write_checkpoint(path: Path, state: dict) -> None:
-    """Header, digest and pickle of ``state``, written atomically."""
-    payload = pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
-    digest = hashlib.sha256(payload).hexdigest().encode()
-
-    def write(fh) -> None:
-        fh.write(_CHECKPOINT_MAGIC + digest + b"\n")
-        fh.write(payload)
-
-    _atomic_write(path, write)
-
-
-def _checkpoint_defaults(saved: dict) -> dict:
-    """A checkpoint's configuration as the defaults of a resumed run (its own run folder and
-    ``overwrite`` excepted)."""
-    names = {f.name for f in dataclasses.fields(PPOConfig)}
-    return {k: v for k, v in saved.items()
-            if k in names and k not in ("run_dir", "overwrite", "resume_from")}  # fmt: skip
-
-
-def _check_resumable(cfg: PPOConfig, state: dict) -> None:
-    """CheckpointError unless ``cfg`` (resolved) trains exactly as the checkpoint's run."""
-    saved, now = state["config"], cfg.to_dict()
-    absent = "<absent>"
-    differ = [k for k in sorted(set(saved) | set(now))
-              if k not in _RESUME_FREE and saved.get(k, absent) != now.get(k, absent)]  # fmt: skip
-    if differ:
-        pairs = ", ".join(f"{k}: {saved.get(k, absent)!r} (checkpoint) vs {now.get(k, absent)!r}"
-                          for k in differ)  # fmt: skip
-        raise CheckpointError(
-            f"checkpoint {state['path']!r}: a resumed run must train with the checkpoint's "
-            f"configuration (only {list(_RESUME_FREE)} may change), but {pairs}"
-        )
-
-
-def _rng_state() -> dict:
-    import torch
-
-    out = {"python": random.getstate(), "numpy": np.random.get_state(),
-           "torch": torch.get_rng_state()}  # fmt: skip
-    if torch.cuda.is_available() and torch.cuda.is_initialized():
-        out["torch_cuda"] = torch.cuda.get_rng_state_all()
-    return out
-
-
-def _set_rng_state(state: dict) -> None:
-    import torch
-
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
-    torch.set_rng_state(state["torch"])
-    if "torch_cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["torch_cuda"])
-
-
 # -- callbacks ----------------------------------------------------------------------------------
 def _callbacks(cfg: PPOConfig, run_dir: Path, eval_core, vecnorm_getter, baselines: dict,
                run_info: dict):  # fmt: skip
     from stable_baselines3.common.callbacks import BaseCallback
-
-    from train.vecenv import vec_env_state
 
     class PeriodicEval(BaseCallback):
         """Deterministic evaluation on held-out seeds every ``eval_every`` timesteps."""
@@ -855,12 +333,13 @@ def _callbacks(cfg: PPOConfig, run_dir: Path, eval_core, vecnorm_getter, baselin
 
         def evaluate(self) -> dict:
             self._last = self.num_timesteps
-            act = _policy_act(self.model, vecnorm_getter(), eval_core)
-            res = {"timesteps": int(self.num_timesteps),
-                   **evaluate_core(eval_core, act, cfg.eval_seed)}
+            res = {
+                "timesteps": int(self.num_timesteps),
+                **_evaluate_model(self.model, vecnorm_getter(), eval_core, cfg.eval_seed),
+            }
             self.history.append(res)
             for k, v in res.items():
-                if k != "timesteps" and math.isfinite(v):
+                if k != "timesteps" and isinstance(v, float) and math.isfinite(v):
                     self.logger.record(f"eval/{k}", v)
             const, analytic = baselines.get("best"), baselines.get("best_analytic")
             if const is not None:
@@ -913,18 +392,12 @@ def _callbacks(cfg: PPOConfig, run_dir: Path, eval_core, vecnorm_getter, baselin
             vn = vecnorm_getter()
             if vn is not None:
                 _save_vecnormalize(vn, folder / f"vecnormalize_{n}_steps.pkl")
-            lg = self.logger
-            state = {
-                "num_timesteps": n, "config": cfg.to_dict(), "run_info": run_info,
-                "baselines": baselines, "model_zip": model_zip,
-                "algo": {k: getattr(self.model, k) for k in _ALGO_STATE},
-                "env": vec_env_state(self.model.get_env()), "rng": _rng_state(),
-                "callbacks": {"eval_history": evaluator.history, "eval_last": evaluator._last,
-                              "checkpoint_last": self._last},
-                "logger": {"name_to_value": dict(lg.name_to_value),
-                           "name_to_count": dict(lg.name_to_count),
-                           "name_to_excluded": dict(lg.name_to_excluded)},
-            }  # fmt: skip
+            state = _checkpoint_state(
+                self.model, model_zip, n, config=cfg.to_dict(), run_info=run_info,
+                baselines=baselines, logger=self.logger,
+                callbacks={"eval_history": evaluator.history, "eval_last": evaluator._last,
+                           "checkpoint_last": self._last},
+            )  # fmt: skip
             _write_checkpoint(folder / f"resume_{n}_steps.pkl", state)
 
     evaluator, checkpointer = PeriodicEval(), AtomicCheckpoint()
@@ -971,29 +444,6 @@ def _make_model(cfg: PPOConfig, venv, run_dir: Path):
         tensorboard_log=str(run_dir / "tb"), seed=cfg.seed, device=cfg.device,
         verbose=cfg.verbose,
     )  # fmt: skip
-
-
-def _restore(model, state: dict, cfg: PPOConfig) -> None:
-    """Put a checkpoint's state into a freshly built model and env stack (RNGs last)."""
-    from train.vecenv import NCSVecEnv, set_vec_env_state
-
-    where = f"checkpoint {state['path']!r}"
-    try:
-        model.set_parameters(io.BytesIO(state["model_zip"]), exact_match=True, device=cfg.device)
-    except Exception as exc:  # a damaged or foreign model inside a valid file
-        raise CheckpointError(f"{where}: its model does not load ({exc!r})") from None
-    venv = model.get_env()
-    try:
-        set_vec_env_state(venv, state["env"])
-    except ValueError as exc:
-        raise CheckpointError(f"{where}: {exc}") from None
-    base = venv
-    while not isinstance(base, NCSVecEnv):
-        base = base.venv
-    base.core.threads = cfg.threads  # the one free field that lives in the env state
-    for k, v in state["algo"].items():
-        setattr(model, k, v)
-    _set_rng_state(state["rng"])
 
 
 def train(cfg: PPOConfig) -> Path:
@@ -1102,8 +552,10 @@ def main(argv: list[str] | None = None) -> Path:
         raise SystemExit(f"train.ppo: error: {exc}") from None
     evals = json.loads((run_dir / "evaluations.json").read_text())
     last = evals[-1]
-    line = (f"run {run_dir}: return {last['return_mean']:.3f}, broadcast rate "
-            f"{last['broadcast_rate']:.2f}/s, nav-ideal error {last['nav_ideal_error']:.4f}")
+    line = (
+        f"run {run_dir}: return {last['return_mean']:.3f}, broadcast rate "
+        f"{last['broadcast_rate']:.2f}/s, nav-ideal error {last['nav_ideal_error_mean']:.4f}"
+    )
     base = run_dir / "baselines.json"
     if base.exists():
         b = json.loads(base.read_text())

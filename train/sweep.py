@@ -146,13 +146,13 @@ class GridError(InvalidArgumentError):
 
 # -- the grid -----------------------------------------------------------------------------------
 def _field_types() -> dict[str, Any]:
-    from train.ppo import _field_types
+    from train.ppo_config import _field_types
 
     return _field_types()
 
 
 def _parse_value(item: str, name: str, text: str, tp):
-    from train.ppo import _split_optional
+    from train.ppo_config import _split_optional
 
     inner, optional = _split_optional(tp)
     where = f"--grid {item!r}: {name}"
@@ -201,7 +201,7 @@ def _parse_value(item: str, name: str, text: str, tp):
 def parse_grid(items) -> dict[str, list]:
     """``["FIELD=V1,V2", ...]`` -> ``{field: [values]}`` in order, each value of the field's type
     (``FIELD=[JSON, ...]``: a JSON array of values). :class:`GridError` names a wrong field."""
-    from train.ppo import PPOConfig, _coerce
+    from train.ppo_config import PPOConfig, _coerce
 
     hints = _field_types()
     allowed = [f.name for f in dataclasses.fields(PPOConfig) if f.name not in OWN_FLAGS]
@@ -246,7 +246,7 @@ def parse_grid(items) -> dict[str, list]:
 def split_env_kwargs(env: dict) -> dict:
     """``--env-kwargs`` as PPOConfig values: its env fields (scenario, channel, ...) as fields,
     the rest in ``env_kwargs``."""
-    from train.ppo import _ENV_FIELDS
+    from train.ppo_config import _ENV_FIELDS
 
     if not isinstance(env, dict):
         raise InvalidArgumentError(f"--env-kwargs: expected a JSON object, got {env!r}")
@@ -275,7 +275,7 @@ def trial_specs(spec: dict) -> list[dict]:
     """The trials of a sweep definition (see :func:`sweep`), in order: grid point, price, seed.
     Each is ``{"key", "group", "label", "trainer", "grid", "ppo", "episodes", ...}``, its
     PPOConfig values checked."""
-    from train.ppo import PPOConfig
+    from train.ppo_config import PPOConfig
 
     if spec["trainer"] not in TRAINERS:
         raise InvalidArgumentError(f"--trainer: expected one of {TRAINERS}, got {spec['trainer']}")
@@ -336,7 +336,7 @@ def _env_of(cfg, episodes: int) -> tuple[dict, str]:
     """The evaluation env keywords of a trial (its reward weights included, no action mode) and
     the id of its reference (the front's key of the env, and the episodes)."""
     from train.front import _REWARD_KEYS, env_key
-    from train.ppo import env_kwargs
+    from train.ppo_config import env_kwargs
 
     kw = env_kwargs(cfg)
     kw.pop("action_mode")
