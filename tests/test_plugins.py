@@ -44,7 +44,10 @@ register_policy_loader("every", lambda path: Every(), "anything", overwrite=True
 def plugin_dir(tmp_path, monkeypatch):
     (tmp_path / "navenv_test_plugin.py").write_text(textwrap.dedent(PLUGIN))
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.delenv(plugins.ENV_VAR, raising=False)
+    # Recorded, so the variable and the list of loaded plug-ins are put back afterwards: other
+    # tests of this worker (and their subprocesses) must not inherit the test plug-in.
+    monkeypatch.setenv(plugins.ENV_VAR, "")
+    monkeypatch.setattr(plugins, "_loaded", [])
     return tmp_path
 
 

@@ -18,6 +18,15 @@ as ``scenario``, ``channel``, ``decision_period`` go to those fields, the rest t
 ``PPOConfig.env_kwargs``). Each trial fixes its torch threads (``torch_threads``, default 1, and
 the core's ``threads`` 1) and is seeded, so its row is reproducible on the same machine.
 
+**Random search.** ``--sample FIELD=DIST:LO:HI`` (repeatable; ``DIST`` one of Ray Tune's sample
+domains ``uniform``, ``loguniform``, ``randint``, ``lograndint``, over a numeric PPOConfig field)
+with ``--num-samples N`` draws N points with a generator seeded by ``--sample-seed``, crossed
+with the grid, the prices and the seeds. The points are drawn up front, not by a searcher that
+watches results, so a sweep is the same on any cluster, in any order and after a resume.
+Tune's adaptive searchers (Optuna, HyperOpt, BayesOpt) are not wired in: their suggestions
+depend on which trials finished first, so a parallel sweep would not be reproducible, and a
+resume would need the searcher's state.
+
 **The reference.** Before the trials, once per environment configuration (the front file's key:
 the network and everything but the reward weights, ``train.front.env_key``) and not once per
 trial, the shipped tuned front (``train/fronts/<scenario>.json``) is evaluated on the same held-out
@@ -112,6 +121,9 @@ TRIAL_DEFAULTS = {
 DEFINING = (
     "trainer",
     "grid",
+    "sample",
+    "num_samples",
+    "sample_seed",
     "env_kwargs",
     "seeds",
     "comm_cost",
@@ -243,6 +255,64 @@ def parse_grid(items) -> dict[str, list]:
     return out
 
 
+#: ``--sample`` distributions: Ray Tune's sample domains (``tune.uniform`` ...), by name.
+SAMPLE_DISTRIBUTIONS = ("uniform", "loguniform", "randint", "lograndint")
+
+
+def parse_sample(items) -> dict[str, list]:
+    """``["FIELD=DIST:LO:HI", ...]`` -> ``{field: [dist, lo, hi]}`` (a float or int PPOConfig
+    field; ``randint`` draws integers in ``[LO, HI)``, as Tune's domains do)."""
+    hints = _field_types()
+    out: dict[str, list] = {}
+    for item in items or ():
+        name, sep, text = item.partition("=")
+        field = name.strip().replace("-", "_")
+        parts = text.split(":")
+        if not sep or len(parts) != 3 or parts[0] not in SAMPLE_DISTRIBUTIONS:
+            raise GridError(f"--sample {item!r}: expected FIELD=DIST:LO:HI with DIST one of "
+                            f"{list(SAMPLE_DISTRIBUTIONS)}, e.g. "
+                            "learning_rate=loguniform:1e-4:1e-3")
+        if field in OWN_FLAGS:
+            raise GridError(f"--sample {item!r}: {field} is set by {OWN_FLAGS[field]}")
+        from train.ppo_config import _split_optional
+
+        tp = _split_optional(hints[field])[0] if field in hints else None
+        want = int if parts[0].endswith("randint") else float
+        if tp not in (int, float) or (want is int and tp is not int):
+            raise GridError(f"--sample {item!r}: {field!r} is not a{'n int' if want is int else ''}"
+                            f" numeric PPOConfig field")
+        try:
+            lo, hi = want(float(parts[1])), want(float(parts[2]))
+        except ValueError:
+            raise GridError(f"--sample {item!r}: LO and HI must be numbers") from None
+        if not lo < hi or (parts[0].startswith("log") and lo <= 0):
+            raise GridError(f"--sample {item!r}: expected 0 < LO < HI for log scales, LO < HI "
+                            "otherwise")
+        if field in out:
+            raise GridError(f"--sample {item!r}: {field} is given twice")
+        out[field] = [parts[0], lo, hi]
+    return out
+
+
+def sampled_points(sample: dict, num_samples: int, seed: int) -> list[dict]:
+    """``num_samples`` points drawn up front from Ray Tune's sample domains (``tune.uniform``,
+    ``tune.loguniform``, ``tune.randint``, ``tune.lograndint``) with a generator seeded by
+    ``seed``: the same points on every machine and in every order, so the sweep resumes and its
+    rows are reproducible (Tune's random search, materialised)."""
+    if not sample or num_samples < 1:
+        return [{}]
+    import numpy as np
+    from ray import tune
+
+    rng = np.random.RandomState(seed)
+    cols = {}
+    for field, (dist, lo, hi) in sample.items():
+        values = getattr(tune, dist)(lo, hi).sample(size=num_samples, random_state=rng)
+        cast = int if dist.endswith("randint") else float
+        cols[field] = [cast(v) for v in np.atleast_1d(values)]
+    return [{f: cols[f][k] for f in sample} for k in range(num_samples)]
+
+
 def split_env_kwargs(env: dict) -> dict:
     """``--env-kwargs`` as PPOConfig values: its env fields (scenario, channel, ...) as fields,
     the rest in ``env_kwargs``."""
@@ -281,10 +351,15 @@ def trial_specs(spec: dict) -> list[dict]:
         raise InvalidArgumentError(f"--trainer: expected one of {TRAINERS}, got {spec['trainer']}")
     env_fields = split_env_kwargs(spec["env_kwargs"])
     grid = spec["grid"]
+    sample = spec.get("sample") or {}
+    clash = sorted(set(grid) & set(sample))
+    if clash:
+        raise InvalidArgumentError(f"--grid and --sample both set {clash}")
+    draws = sampled_points(sample, spec.get("num_samples", 0), spec.get("sample_seed", 0))
     prices = spec["comm_cost"] if spec["comm_cost"] else [None]
     out = []
-    for combo in itertools.product(*grid.values()):
-        point = dict(zip(grid, combo, strict=True))
+    for combo, drawn in itertools.product(itertools.product(*grid.values()), draws):
+        point = {**dict(zip(grid, combo, strict=True)), **drawn}
         for price in prices:
             for seed in spec["seeds"]:
                 ppo = {
@@ -304,9 +379,11 @@ def trial_specs(spec: dict) -> list[dict]:
                     "format": FORMAT,
                 }
                 group = {**defining, "ppo": {k: v for k, v in ppo.items() if k != "seed"}}
-                varying = {k: v for k, v in point.items() if len(grid[k]) > 1}
+                varying = {k: v for k, v in point.items() if k in sample or len(grid[k]) > 1}
                 shown = {**varying, **({"comm_cost": price} if price is not None else {})}
                 label = ",".join(f"{k}={_short(v)}" for k, v in shown.items())
+                if sample:
+                    label = f"sample={draws.index(drawn)}," + label
                 label = f"{label},seed={seed}" if label else f"seed={seed}"
                 trial = {
                     "key": _digest(defining),
@@ -843,13 +920,13 @@ def sweep(
 
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     out = Path(out).resolve()
-    spec = json.loads(json.dumps({k: spec[k] for k in DEFINING}))  # as sweep.json holds it
+    spec = json.loads(json.dumps({k: spec.get(k, _DEFAULTS[k]) for k in DEFINING}))
     trials = trial_specs(spec)
     out.mkdir(parents=True, exist_ok=True)
     saved = out / "sweep.json"
     if saved.exists():
         old = json.loads(saved.read_text())
-        diff = [k for k in DEFINING if old.get(k) != spec[k]]
+        diff = [k for k in DEFINING if old.get(k, _DEFAULTS.get(k)) != spec[k]]
         if diff:
             raise InvalidArgumentError(
                 f"{out} holds another sweep (it differs in {diff}); use another --out, or "
@@ -955,6 +1032,17 @@ def build_parser() -> argparse.ArgumentParser:
         "lists as 64x64, any field as a JSON array FIELD=[...]",
     )
     d.add_argument(
+        "--sample",
+        action="append",
+        metavar="FIELD=DIST:LO:HI",
+        help="random search: draw --num-samples values of a numeric PPOConfig field from Ray "
+        f"Tune's domain DIST ({', '.join(SAMPLE_DISTRIBUTIONS)}; repeatable; crossed with "
+        "--grid, prices and seeds), drawn up front with --sample-seed",
+    )
+    d.add_argument("--num-samples", type=int, metavar="N", help="points drawn by --sample")
+    d.add_argument("--sample-seed", type=int, metavar="S",
+                   help="seed of the --sample draws (default 0)")
+    d.add_argument(
         "--env-kwargs",
         metavar="JSON",
         help="environment options for every trial "
@@ -1026,6 +1114,9 @@ def build_parser() -> argparse.ArgumentParser:
 _DEFAULTS = {
     "trainer": "sb3",
     "grid": {},
+    "sample": {},
+    "num_samples": 0,
+    "sample_seed": 0,
     "env_kwargs": {},
     "seeds": [0],
     "comm_cost": None,
@@ -1040,6 +1131,8 @@ def _spec_from_args(args, ap) -> tuple[dict, Path]:
     try:
         if args.grid is not None:
             given["grid"] = parse_grid(args.grid)
+        if args.sample is not None:
+            given["sample"] = parse_sample(args.sample)
         if args.env_kwargs is not None:
             try:
                 given["env_kwargs"] = json.loads(args.env_kwargs)
@@ -1048,7 +1141,8 @@ def _spec_from_args(args, ap) -> tuple[dict, Path]:
             split_env_kwargs(given["env_kwargs"])
     except InvalidArgumentError as exc:
         ap.error(str(exc))
-    for k in ("trainer", "seeds", "comm_cost", "timesteps", "episodes", "target_episodes"):
+    for k in ("trainer", "seeds", "comm_cost", "timesteps", "episodes", "target_episodes",
+              "num_samples", "sample_seed"):
         if getattr(args, k) is not None:
             given[k] = getattr(args, k)
     for k in ("timesteps", "episodes"):
@@ -1056,6 +1150,10 @@ def _spec_from_args(args, ap) -> tuple[dict, Path]:
             ap.error(f"--{k}: expected a positive number, got {given[k]}")
     if given.get("target_episodes", 0) < 0:
         ap.error("--target-episodes: expected 0 or more")
+    if given.get("sample") and given.get("num_samples", 0) < 1:
+        ap.error("--sample: give --num-samples N (N >= 1), the number of points to draw")
+    if given.get("num_samples") and not given.get("sample"):
+        ap.error("--num-samples: give the fields to draw with --sample FIELD=DIST:LO:HI")
     if "seeds" in given and len(set(given["seeds"])) != len(given["seeds"]):
         ap.error("--seeds: a seed is given twice")
     if "comm_cost" in given and len(set(given["comm_cost"])) != len(given["comm_cost"]):
@@ -1071,7 +1169,7 @@ def _spec_from_args(args, ap) -> tuple[dict, Path]:
         diff = [k for k in given if json.dumps(given[k]) != json.dumps(saved.get(k))]
         if diff:
             ap.error(f"--resume {out}: the sweep there has other {diff}; leave those flags out")
-        return {k: saved[k] for k in DEFINING}, out
+        return {k: saved.get(k, _DEFAULTS[k]) for k in DEFINING}, out
     return {**_DEFAULTS, **given}, Path(args.out or "results/sweep")
 
 
