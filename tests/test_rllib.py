@@ -88,3 +88,20 @@ def test_cli_refuses_action_mode_in_env_kwargs(capsys):
     with pytest.raises(SystemExit):
         trl.main(["--env-kwargs", '{"action_mode": "broadcast"}'])
     assert "--action-mode" in capsys.readouterr().err
+
+
+def test_sweep_trial_with_the_rllib_trainer(tmp_path, ray_local):
+    from train import sweep as S
+
+    out = tmp_path / "out"
+    result = S.main(["--trainer", "rllib", "--seeds", "0", "--timesteps", "800", "--episodes",
+                     "2", "--grid", "n_steps=50", "--grid", "num_envs=4", "--grid",
+                     "batch_size=100", "--grid", "n_epochs=1", "--grid", "net_arch=8",
+                     "--out", str(out), "--verbose", "0"])  # fmt: skip
+    (row,) = result["trials"]
+    assert row["trainer"] == "rllib" and row["policy"].startswith("rllib:")
+    assert row["agent_steps"] == 800  # one iteration of 50 x 4 env steps, 4 agents
+    assert row["comm_cost"] == 0.5 and row["broadcast_rate"] > 0
+    meta = json.loads((out / "runs" / row["key"] / META_FILE).read_text())
+    assert meta["config"]["hidden"] == [8] and meta["config"]["training"]["gamma"] == 0.99
+    assert row["envelope_difference"]["mean"] is not None

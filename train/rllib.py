@@ -63,9 +63,11 @@ def _own(agent_id, *args, **kwargs) -> str:
 
 def build_config(env_kwargs: dict, *, policies: str = "shared", seed: int = 0,
                  lr: float = 3e-4, hidden=(64, 64), batch: int = 1600, minibatch: int = 400,
-                 epochs: int = 4, num_env_runners: int = 0):  # fmt: skip
+                 epochs: int = 4, num_env_runners: int = 0, training=None):  # fmt: skip
     """RLlib's ``PPOConfig`` for navenv with ``env_kwargs``; ``batch`` env steps per iteration
-    (each of them one sample per agent). Returns ``(config, agent ids, module of each)``."""
+    (each of them one sample per agent); ``training`` more keywords of
+    ``PPOConfig.training`` (``gamma``, ``lambda_``, ``clip_param``, ...). Returns ``(config,
+    agent ids, module of each)``."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.tune.registry import register_env
@@ -91,7 +93,7 @@ def build_config(env_kwargs: dict, *, policies: str = "shared", seed: int = 0,
                      rollout_fragment_length="auto")
         .multi_agent(policies=module_ids, policy_mapping_fn=fn)
         .training(lr=float(lr), train_batch_size_per_learner=batch,
-                  minibatch_size=min(minibatch, batch), num_epochs=epochs)
+                  minibatch_size=min(minibatch, batch), num_epochs=epochs, **(training or {}))
         .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=list(hidden)))
         .debugging(seed=int(seed))
         .reporting(metrics_num_episodes_for_smoothing=10)

@@ -98,7 +98,7 @@ __all__ = [
 
 #: Format of ``sweep.json`` and of the rows.
 FORMAT = 1
-TRAINERS = ("sb3",)
+TRAINERS = ("sb3", "rllib")
 #: PPOConfig fields the sweep sets through its own flags, not through ``--grid``.
 OWN_FLAGS = {
     "seed": "--seeds",
@@ -527,13 +527,50 @@ def _train_sb3(trial: dict, run_dir: Path) -> tuple[str, dict]:
     }
 
 
+def _train_rllib(trial: dict, run_dir: Path) -> tuple[str, dict]:
+    """RLlib's multi-agent PPO (``train.rllib``, one module shared by the agents, as SB3's MLP
+    is) with the PPOConfig fields both PPOs have: the learning rate, the hidden layers, the
+    epochs, the minibatch, the rollout (``n_steps x num_envs`` env steps per iteration), the
+    discount, GAE lambda, clipping, entropy and value coefficients, gradient clipping."""
+    import torch
+
+    from train import rllib as trl
+    from train.ppo_config import PPOConfig, env_kwargs
+
+    cfg = PPOConfig(**trial["ppo"]).validate()
+    torch.set_num_threads(cfg.torch_threads)
+    extra = {"gamma": cfg.gamma, "lambda_": cfg.gae_lambda, "clip_param": cfg.clip_range,
+             "entropy_coeff": cfg.ent_coef, "vf_loss_coeff": cfg.vf_coef,
+             "grad_clip": cfg.max_grad_norm}  # fmt: skip
+    meta = trl.train(env_kwargs(cfg), timesteps=cfg.total_timesteps, out=run_dir,
+                     seed=cfg.seed, log=None, lr=cfg.learning_rate, hidden=cfg.net_arch,
+                     batch=cfg.n_steps * cfg.num_envs, minibatch=cfg.batch_size,
+                     epochs=cfg.n_epochs, training=extra)  # fmt: skip
+    return f"rllib:{run_dir}", {
+        "model": str(run_dir),
+        "agent_steps": meta["agent_steps"],
+        "comm_cost": _env_comm_cost(cfg),
+        "torch_threads": cfg.torch_threads,
+    }
+
+
+def _env_comm_cost(cfg) -> float:
+    from navenv.env_core import NCSCore
+    from train.ppo_config import env_kwargs
+
+    return float(NCSCore(1, **env_kwargs(cfg)).cfg.comm_cost)
+
+
+_TRAIN = {"sb3": _train_sb3, "rllib": _train_rllib}
+
+
 def run_trial(trial: dict, reference: dict | None, run_dir) -> dict:
     """Train ``trial`` in ``run_dir``, evaluate it on its held-out episodes and compare it with
     ``reference`` (:func:`compute_reference`); returns the row (JSON-ready)."""
     from train.evaluate import EVAL_SEED, _jsonable, evaluate
 
     t0 = time.perf_counter()
-    learned, trained = _train_sb3(trial, Path(run_dir))
+    learned, trained = _TRAIN[trial["trainer"]](trial, Path(run_dir))
     t_train = time.perf_counter() - t0
     t1 = time.perf_counter()
     kw = trial["eval_env"]
@@ -1023,7 +1060,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Trial-defining flags left out take their defaults (with --resume: the sweep's).",
     )
     d = ap.add_argument_group("trials (saved in DIR/sweep.json)")
-    d.add_argument("--trainer", choices=TRAINERS, help="sb3: train.ppo (default)")
+    d.add_argument("--trainer", choices=TRAINERS,
+                   help="sb3: train.ppo (default); rllib: train.rllib, RLlib's multi-agent PPO "
+                   "with the PPOConfig fields both have (needs ray[rllib])")
     d.add_argument(
         "--grid",
         action="append",
