@@ -80,3 +80,25 @@ def test_sampled_sweep_runs_and_resumes(tmp_path):
     assert saved["num_samples"] == 2 and saved["sample"]["learning_rate"][0] == "loguniform"
     again = S.main(["--resume", str(out), "--verbose", "0"])  # every row there: nothing runs
     assert again["trials"] == rows
+
+
+def test_sweep_trial_with_the_projects_own_ppo(tmp_path):
+    """``--trainer mappo``: train.mappo with the shared PPOConfig fields, one row."""
+    import ray
+
+    out = tmp_path / "out"
+    args = ["--trainer", "mappo", "--seeds", "0", "--timesteps", "1024", "--episodes", "2",
+            "--grid", "num_envs=4", "--grid", "n_steps=32", "--grid", "batch_size=128",
+            "--grid", "n_epochs=1", "--grid", "net_arch=8", "--grid", "gamma=0.9",
+            "--out", str(out), "--num-cpus", "2", "--verbose", "0"]  # fmt: skip
+    try:
+        result = S.main(args)
+    finally:
+        if ray.is_initialized():  # pragma: no cover
+            ray.shutdown()
+    (row,) = result["trials"]
+    assert row["trainer"] == "mappo" and row["policy"].startswith("mappo:")
+    assert row["broadcast_rate"] > 0 and row["envelope_difference"]["mean"] is not None
+    cfg = json.loads((out / "runs" / row["key"] / "config.json").read_text())
+    assert (cfg["num_envs"], cfg["rollout_steps"], cfg["minibatches"]) == (4, 32, 4)
+    assert cfg["gamma"] == 0.9 and cfg["hidden"] == [8]

@@ -98,7 +98,7 @@ __all__ = [
 
 #: Format of ``sweep.json`` and of the rows.
 FORMAT = 1
-TRAINERS = ("sb3", "rllib")
+TRAINERS = ("sb3", "rllib", "mappo")
 #: PPOConfig fields the sweep sets through its own flags, not through ``--grid``.
 OWN_FLAGS = {
     "seed": "--seeds",
@@ -561,7 +561,49 @@ def _env_comm_cost(cfg) -> float:
     return float(NCSCore(1, **env_kwargs(cfg)).cfg.comm_cost)
 
 
-_TRAIN = {"sb3": _train_sb3, "rllib": _train_rllib}
+
+def _train_mappo(trial: dict, run_dir: Path) -> tuple[str, dict]:
+    """The project's own PPO with a centralized critic (``train.mappo``, on the batched core)
+    with the PPOConfig fields it shares: the rollout (``num_envs`` copies x ``n_steps``), the
+    epochs, the minibatch (as a number of minibatches of the rollout), the learning rate, the
+    discount, GAE lambda, clipping, entropy and value coefficients, gradient clipping, the
+    actor's hidden layers and initial log std."""
+    from train.mappo import MAPPOConfig
+    from train.mappo import train as mappo_train
+    from train.ppo_config import PPOConfig, env_kwargs
+
+    cfg = PPOConfig(**trial["ppo"]).validate()
+    kw = env_kwargs(cfg)
+    N = _n_agents(kw)
+    samples = cfg.n_steps * cfg.num_envs * N
+    mcfg = MAPPOConfig(
+        total_timesteps=cfg.total_timesteps, seed=cfg.seed, num_envs=cfg.num_envs,
+        rollout_steps=cfg.n_steps, epochs=cfg.n_epochs,
+        minibatches=max(1, samples // cfg.batch_size), learning_rate=cfg.learning_rate,
+        gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
+        hidden=list(cfg.net_arch), log_std_init=cfg.log_std_init,
+        action_mode=kw.pop("action_mode"), scenario=kw.pop("scenario", "paper"),
+        comm_cost=kw.pop("comm_cost", None), channel=kw.pop("channel", None), env_kwargs=kw,
+        threads=cfg.threads, torch_threads=cfg.torch_threads, run_dir=str(run_dir),
+        progress=False,
+    )  # fmt: skip
+    run = Path(mappo_train(mcfg))
+    return f"mappo:{run}", {
+        "model": str(run / "policy.pt"),
+        "agent_steps": cfg.total_timesteps,
+        "comm_cost": _env_comm_cost(cfg),
+        "torch_threads": cfg.torch_threads,
+    }
+
+
+def _n_agents(env_kwargs: dict) -> int:
+    from navenv.env_core import NCSCore
+
+    return NCSCore(1, **env_kwargs).N
+
+
+_TRAIN = {"sb3": _train_sb3, "rllib": _train_rllib, "mappo": _train_mappo}
 
 
 def run_trial(trial: dict, reference: dict | None, run_dir) -> dict:
@@ -1061,8 +1103,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d = ap.add_argument_group("trials (saved in DIR/sweep.json)")
     d.add_argument("--trainer", choices=TRAINERS,
-                   help="sb3: train.ppo (default); rllib: train.rllib, RLlib's multi-agent PPO "
-                   "with the PPOConfig fields both have (needs ray[rllib])")
+                   help="sb3: train.ppo (default); rllib: train.rllib, RLlib's multi-agent PPO; "
+                   "mappo: train.mappo, the project's PPO with a centralized critic on the "
+                   "batched core (both with the PPOConfig fields they share; rllib needs "
+                   "ray[rllib])")
     d.add_argument(
         "--grid",
         action="append",
