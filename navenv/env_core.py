@@ -279,6 +279,47 @@ _NO_HOOD = np.zeros((2, 0, 0))
 _PIECES = ("graph", "num_agents", "models", "algorithm", "uncertainty", "omega")
 
 
+#: Keywords of a named scenario that the tools take flat (``--num-agents``, PPOConfig fields).
+SCENARIO_PIECES = ("uncertainty", "omega", "num_agents", "graph")
+
+
+def env_settings(scenario: str | None = "paper", *, names: dict | None = None,
+                 **settings) -> dict:  # fmt: skip
+    """:class:`NCSCore` keywords from flat settings: the one place the tools (``train.evaluate``'s
+    flags, ``train.ppo``'s ``PPOConfig``, and everything built on them) resolve them.
+
+    A setting that is None is left to the env's default. The scenario pieces
+    (:data:`SCENARIO_PIECES`) go to the named scenario's ``scenario_kwargs`` (merged with a
+    ``scenario_kwargs`` setting), each checked against the scenario's parameters; with
+    ``scenario=None`` they build the network directly. ``names`` maps a setting to how the
+    caller spells it (a flag), for the errors."""
+    from navenv import scenarios
+
+    names = names or {}
+    pieces = {k: settings.pop(k) for k in SCENARIO_PIECES if k in settings}
+    pieces = {k: v for k, v in pieces.items() if v is not None}
+    kw = {k: v for k, v in settings.items() if v is not None}
+    if scenario is None:
+        return {**kw, **pieces}
+    known = scenarios.scenario_names()
+    if scenario not in known:
+        raise InvalidArgumentError(
+            f"{names.get('scenario', 'scenario')}: unknown {scenario!r}; valid are {known} (a "
+            "scenario registered by a module of yours needs --plugin MODULE)"
+        )
+    accepted = scenarios.scenario_parameters(scenario)
+    for key in pieces:
+        if key not in accepted:
+            raise InvalidArgumentError(
+                f"{names.get(key, key)} does not apply to scenario {scenario!r} (its "
+                f"parameters: {list(accepted)}); choose a scenario that takes it, e.g. "
+                + (f"{names['scenario']} consensus" if "scenario" in names else
+                   "scenario='consensus'")
+            )
+    skw = {**(kw.pop("scenario_kwargs", None) or {}), **pieces}
+    return {"scenario": scenario, **kw, **({"scenario_kwargs": skw} if skw else {})}
+
+
 def _network(kw) -> Network:
     pieces = {k: kw[k] for k in _PIECES if kw.get(k) is not None}
     network = kw.get("network")

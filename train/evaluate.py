@@ -716,40 +716,18 @@ _SCENARIO_FLAGS = (("uncertainty", "--uncertainty"), ("omega", "--omega"),
 
 
 def env_kwargs_from_args(args) -> dict:
-    """NCSCore keyword arguments from the parsed flags (scenario pieces as scenario_kwargs),
-    after the ``--plugin`` modules are loaded (``navenv.plugins``)."""
-    from navenv import scenarios
+    """NCSCore keyword arguments from the parsed flags (``navenv.env_core.env_settings``: scenario
+    pieces as scenario_kwargs), after the ``--plugin`` modules are loaded
+    (``navenv.plugins``)."""
+    from navenv.env_core import env_settings
     from navenv.plugins import load_plugins
 
     load_plugins(getattr(args, "plugin", None) or ())
-    kw: dict = {"scenario": args.scenario}
-    names = scenarios.scenario_names()
-    if args.scenario not in names:
-        raise InvalidArgumentError(
-            f"--scenario: unknown {args.scenario!r}; valid are {names} (a scenario registered by "
-            "a module of yours needs --plugin MODULE)"
-        )
-    accepted = scenarios.scenario_parameters(args.scenario)
-    skw = {}
-    for key, flag in _SCENARIO_FLAGS:
-        value = getattr(args, key)
-        if value is None:
-            continue
-        if key not in accepted:
-            raise InvalidArgumentError(
-                f"{flag} does not apply to scenario {args.scenario!r} (its parameters: "
-                f"{list(accepted)}); choose a scenario that takes it, e.g. --scenario consensus"
-            )
-        skw[key] = value
-    if skw:
-        kw["scenario_kwargs"] = skw
-    for key in ("decision_period", "horizon", "comm_cost", "error_weight", "eps_min", "eps_max",
-                "substep", "channel", "observe_comm_cost", "observe_age",
-                "observe_real"):  # fmt: skip
-        value = getattr(args, key)
-        if value is not None:
-            kw[key] = value
-    return kw
+    flags = {"scenario": "--scenario", **dict(_SCENARIO_FLAGS)}
+    keys = [k for k, _ in _SCENARIO_FLAGS] + [
+        "decision_period", "horizon", "comm_cost", "error_weight", "eps_min", "eps_max",
+        "substep", "channel", "observe_comm_cost", "observe_age", "observe_real"]  # fmt: skip
+    return env_settings(args.scenario, names=flags, **{k: getattr(args, k) for k in keys})
 
 
 def _epilog() -> str:

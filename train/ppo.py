@@ -81,6 +81,7 @@ from typing import Any
 import numpy as np
 
 from agents.sb3 import SB3Policy
+from navenv.errors import InvalidArgumentError
 from train.evaluate import TRANSIENT, evaluate, run_episodes, summarize
 from train.files import atomic_write, json_default
 from train.ppo_checkpoint import (
@@ -129,16 +130,15 @@ CONST_EPS_POINTS = 15
 def _make_core(cfg: PPOConfig, num_envs: int, autoreset: bool):
     from navenv.env_core import NCSCore
 
-    kw = env_kwargs(cfg)
+    try:
+        kw = env_kwargs(cfg)  # a scenario piece the scenario does not take is refused here
+    except InvalidArgumentError as exc:
+        raise ValueError(f"environment configuration: {exc}, or --scenario none to build the "
+                         "network from the pieces") from exc  # fmt: skip
     try:
         return NCSCore(num_envs, autoreset=autoreset, threads=cfg.threads, **kw)
     except TypeError as exc:
-        hint = ""
-        if cfg.scenario is not None and any(k in str(exc) for k in ("num_agents", "graph",
-                                                                     "uncertainty")):  # fmt: skip
-            hint = (f"; scenario {cfg.scenario!r} does not take that option: choose a scenario "
-                    "that does (e.g. consensus) or --scenario none")  # fmt: skip
-        raise ValueError(f"environment configuration {kw}: {exc}{hint}") from exc
+        raise ValueError(f"environment configuration {kw}: {exc}") from exc
 
 
 def _resolved(cfg: PPOConfig, core, run_dir: Path) -> PPOConfig:

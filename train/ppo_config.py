@@ -389,23 +389,17 @@ def parse_config(argv: list[str] | None = None) -> PPOConfig:
 
 # -- environment --------------------------------------------------------------------------------
 def env_kwargs(cfg: PPOConfig) -> dict:
-    """Keywords of the environment core for ``cfg`` (None fields are left to the env)."""
-    kw = dict(cfg.env_kwargs)
-    pieces = {k: getattr(cfg, k) for k in ("uncertainty", "num_agents", "graph")
-              if getattr(cfg, k) is not None}  # fmt: skip
-    if cfg.scenario is not None:
-        kw["scenario"] = cfg.scenario
-        if pieces:
-            skw = dict(kw.get("scenario_kwargs") or {})
-            skw.update(pieces)
-            kw["scenario_kwargs"] = skw
-    else:
-        kw.update(pieces)
-    kw["action_mode"] = cfg.action_mode
-    for k in ("decision_period", "max_cycles", "comm_cost", "error_weight", "channel"):
-        if getattr(cfg, k) is not None:
-            kw[k] = getattr(cfg, k)
-    return kw
+    """Keywords of the environment core for ``cfg`` (``navenv.env_core.env_settings``; None
+    fields are left to the env)."""
+    from navenv.env_core import env_settings
+
+    fields = ("uncertainty", "num_agents", "graph", "decision_period", "max_cycles",
+              "comm_cost", "error_weight", "channel")  # fmt: skip
+    # The fields win over env_kwargs, as their own flags.
+    settings = {**cfg.env_kwargs, "action_mode": cfg.action_mode,
+                **{k: getattr(cfg, k) for k in fields if getattr(cfg, k) is not None}}  # fmt: skip
+    scenario = settings.pop("scenario", None)
+    return env_settings(cfg.scenario if cfg.scenario is not None else scenario, **settings)
 
 
 # -- resuming -----------------------------------------------------------------------------------
