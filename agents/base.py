@@ -80,6 +80,7 @@ class Binding:
 
     @classmethod
     def from_core(cls, core: NCSCore) -> Binding:
+        """The binding of a policy to ``core``: its configuration, layout and graph arrays."""
         cfg, net = core.cfg, core.network
         g = net.graph
         counts = np.diff(g.indptr)
@@ -162,6 +163,7 @@ class Policy:
 
     @property
     def default_mode(self) -> str:
+        """``preferred_mode`` when set, else the first of ``modes``."""
         return self.preferred_mode or self.modes[0]
 
     def bind(self, env) -> Policy:

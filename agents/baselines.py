@@ -105,6 +105,8 @@ class TriggerPolicy(Policy):
         return {"action_mode": "broadcast", "trigger": self.trigger}
 
     def mode_of(self, binding: Binding) -> str:
+        """``"native"`` when the env's base trigger is this rule (the env runs it itself), else
+        the env's action mode."""
         base = binding.base_trigger
         if base is not None and self.trigger.same_as(base, binding.N):
             return "native"
@@ -293,6 +295,7 @@ class Centralized(TriggerPolicy):
         super().__init__(trig, trig.sigma)
 
     def signals(self, obs, state):
+        """The base signals plus ``gap_norm2`` and ``lap_y_norm2`` from the global ``state``."""
         sig = super().signals(obs, state)
         b = self.binding
         ys, own = b.navigator_outputs(state)
@@ -350,6 +353,7 @@ class Random(_BroadcastOnly):
         self.rng = np.random.default_rng(seed)
 
     def reset(self, seed: int | None = None) -> None:
+        """Reseed the draws when ``seed`` is given (None keeps the stream)."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
 

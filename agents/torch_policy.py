@@ -62,6 +62,7 @@ class Residual:
             raise InvalidArgumentError(f"residual base {base!r}: needs a threshold-mode rule")
 
     def bind(self, env) -> None:
+        """Bind the base rule to ``env``."""
         self.policy.bind(env)
 
     def env_action(self, obs: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -156,10 +157,14 @@ class TorchPolicy(Policy):
         return cls(ckpt, deterministic=deterministic, name=f"mappo:{path}")
 
     def reset(self, seed=None) -> None:
+        """Reseed the sampling of stochastic actions when ``seed`` is given (None keeps the
+        stream)."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
 
     def bind(self, env):
+        """Bind to ``env`` as :meth:`Policy.bind`, and the residual base rule too; returns
+        ``self``."""
         super().bind(env)
         if self.residual is not None:
             self.residual.bind(env)

@@ -107,6 +107,8 @@ class Algorithm:
     consensus_like: bool = False
 
     def matrices(self, models, graph) -> AlgorithmMatrices:  # pragma: no cover - interface
+        """The :class:`AlgorithmMatrices` of this algorithm for ``models`` (one per agent) on
+        ``graph``."""
         raise NotImplementedError
 
 
@@ -140,6 +142,8 @@ class Consensus(Algorithm):
         self.gain = number(gain, "gain")
 
     def matrices(self, models, graph) -> AlgorithmMatrices:
+        """``Fy = -L_i``, ``Hn = gain I`` and ``-gain d_i I`` on the own broadcast (``Ho``) or
+        the own output (``Hy``), ``d_i`` the weighted in-degree."""
         N, n, m = len(models), models[0].n, models[0].m
         z = _zeros(N, n, m, 0)
         z["Fy"] = _minus_L(models)
@@ -177,6 +181,7 @@ class Formation(Consensus):
         self.offsets = arr
 
     def matrices(self, models, graph) -> AlgorithmMatrices:
+        """The consensus matrices with ``h0 = gain (Lap d)_i`` for the offsets ``d``."""
         mats = super().matrices(models, graph)
         N, m = len(models), models[0].m
         if self.offsets.shape != (N, m):
@@ -215,6 +220,7 @@ class Stabilization(Algorithm):
         self.coupling = float(coupling)
 
     def matrices(self, models, graph) -> AlgorithmMatrices:
+        """``Fy = -L_i``, ``Fn = coupling B_i`` and ``Hy = -gain I``."""
         N, n, m = len(models), models[0].n, models[0].m
         z = _zeros(N, n, m, 0)
         z["Fy"] = _minus_L(models)
@@ -254,6 +260,8 @@ class LinearAlgorithm(Algorithm):
         self._given = {k: np.asarray(v, dtype=np.float64) for k, v in matrices.items()}
 
     def matrices(self, models, graph) -> AlgorithmMatrices:
+        """The given matrices broadcast to every agent (zeros elsewhere), plus ``-L_i`` in ``Fy``
+        when ``f_minus_L``."""
         N, n, m = len(models), models[0].n, models[0].m
         z = _zeros(N, n, m, self.p)
         for k, v in self._given.items():

@@ -180,6 +180,7 @@ class Channel:
 
     @property
     def has_loss(self) -> bool:
+        """True when a part can drop packets (Bernoulli or Gilbert-Elliott loss)."""
         return any(code in (K.CH_BERNOULLI, K.CH_GILBERT) for code, _ in self.parts)
 
     def capacity(self, dt: float) -> int:
@@ -327,6 +328,7 @@ def register_channel(name: str, factory: Callable[..., Channel], nargs: tuple[in
 
 
 def channel_names() -> list[str]:
+    """Registered channel names, sorted."""
     return sorted(_REGISTRY)
 
 

@@ -76,11 +76,14 @@ class ObservationLayout:
 
     @property
     def names(self) -> list[str]:
+        """Field names in observation order."""
         return list(self.slices)
 
     @classmethod
     def build(cls, m: int, max_deg: int, observe_real: bool, observe_age: bool = False,
               observe_comm_cost: bool = False) -> ObservationLayout:
+        """The layout of an agent's observation for m outputs, ``max_deg`` neighbour slots and
+        the optional fields."""
         fields = [
             ("y_s", m),  # navigator output
             ("u_s", m),  # navigator input
@@ -140,6 +143,7 @@ class NCSConfig:
 
     @property
     def horizon(self) -> float:
+        """Episode length in seconds: ``max_cycles * decision_period``."""
         return self.max_cycles * self.decision_period
 
     VALID = (
@@ -490,10 +494,12 @@ class NCSCore:
     # -- spaces-related sizes ------------------------------------------------------------------
     @property
     def obs_dim(self) -> int:
+        """Length of an agent's observation vector (``layout.size``)."""
         return self.layout.size
 
     @property
     def state_dim(self) -> int:
+        """Length of the global state vector (:meth:`state_array`)."""
         links = self.network.graph.num_links if self.cfg.channel is not None else 0
         return (self.N * self._d + 2 * self.N * self.m + 1 + links * (self.m + 1)
                 + int(self.cfg.observe_comm_cost))

@@ -195,13 +195,16 @@ class NCSParallelEnv(ParallelEnv):
 
     # -- spaces --------------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Space:
+        """The agent's observation ``Box`` (float32)."""
         return self._obs_space[agent]
 
     def action_space(self, agent: str) -> spaces.Space:
+        """``Box(-1, 1, (1,))`` in threshold mode, ``Discrete(2)`` in broadcast mode."""
         return self._act_space[agent]
 
     @property
     def network(self):
+        """The :class:`~navenv.network.Network` being simulated."""
         return self.core.network
 
     @property
@@ -218,6 +221,7 @@ class NCSParallelEnv(ParallelEnv):
 
     # -- API -----------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode; returns per-agent observations and infos (copy 0 of the core)."""
         obs, info = self.core.reset(seed=seed, options=options)
         self._start_episode()
         return {a: obs[0, i] for i, a in enumerate(self.agents)}, self._agent_infos(info)
@@ -266,6 +270,8 @@ class NCSParallelEnv(ParallelEnv):
         return np.array(values).reshape(-1, 1)
 
     def step(self, actions):
+        """One decision step for a dict of actions of every live agent; returns per-agent
+        observations, rewards, terminations, truncations and infos."""
         if not self.agents:
             raise InvalidArgumentError(_no_episode(self.core))
         core = self.core
@@ -414,6 +420,7 @@ class NCSParallelEnv(ParallelEnv):
             plt.pause(1.0 / self.metadata["render_fps"])
 
     def close(self) -> None:
+        """Forget the render history and close the render window, if any."""
         self._history = []
         if self._window is not None:
             from navenv.render import _pyplot
@@ -536,9 +543,11 @@ class NCSGymEnv(gymnasium.Env):
 
     @property
     def core(self) -> NCSCore:
+        """The batched :class:`NCSCore` underneath (one copy)."""
         return self._par.core
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode; returns the observation (N, D) and the core's info for the copy."""
         super().reset(seed=seed)
         obs, info = self.core.reset(seed=seed, options=options)
         # Every random draw comes from the core's generator: make it this env's np_random.
@@ -547,6 +556,8 @@ class NCSGymEnv(gymnasium.Env):
         return obs[0], {k: v[0] for k, v in info.items()}
 
     def step(self, action):
+        """One step for the joint action (N,); returns the observation (N, D), the team reward,
+        ``terminated``, ``truncated`` and the info."""
         if not self._par.agents:
             raise InvalidArgumentError(_no_episode(self.core))
         N = self.core.N
@@ -572,6 +583,7 @@ class NCSGymEnv(gymnasium.Env):
         return self._par.render(mode)
 
     def close(self) -> None:
+        """Close the underlying :class:`NCSParallelEnv`."""
         self._par.close()
 
 

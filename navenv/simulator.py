@@ -54,6 +54,7 @@ class BatchState:
 
     @property
     def B(self) -> int:
+        """Number of copies (batch size)."""
         return int(self.X.shape[1])
 
     def __getstate__(self) -> dict:
@@ -308,10 +309,12 @@ class Trajectory:
 
     @property
     def broadcast_times(self) -> np.ndarray:
+        """The time of each broadcast (K,), in time order."""
         return np.array([b[0] for b in self.broadcasts])
 
     @property
     def broadcast_agents(self) -> np.ndarray:
+        """The agent of each broadcast (K,) int64."""
         return np.array([b[1] for b in self.broadcasts], dtype=np.int64)
 
     def error(self, a: str = "navigator", b: str = "ideal") -> np.ndarray:

@@ -91,14 +91,17 @@ class NCSTorchRLEnv(EnvBase):
     # -- specs ---------------------------------------------------------------------------------
     @property
     def n_agents(self) -> int:
+        """Number of agents N."""
         return self.core.N
 
     @property
     def agent_names(self) -> list[str]:
+        """The agents' names."""
         return list(self.core.agent_names)
 
     @property
     def group_map(self) -> dict[str, list[str]]:
+        """The one agent group: ``{GROUP: agent_names}``."""
         return {GROUP: self.agent_names}
 
     def _make_specs(self) -> None:

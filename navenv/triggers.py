@@ -222,9 +222,12 @@ class Periodic(Trigger):
         self.period = _positive(period, "period")
 
     def params(self, N):
+        """One row per agent holding its period in seconds, (N, 1)."""
         return _column(self.period, N, "period")[:, None].copy()
 
     def phi(self, *, t, last_time=None, dt: float = 1e-3, **rest):
+        """``t - due + TIME_TOL_REL * dt`` (..., N), ``due`` the next multiple of ``period``
+        after ``last_time`` (required), as in the kernel."""
         _check_signals(rest)
         # Due at the next multiple of the period after the last broadcast (as in the kernel).
         last = _need(last_time, "last_time", self)
@@ -277,9 +280,13 @@ class Event(_GapThreshold):
         return self.eps if self.eps_low is None else self.eps_low
 
     def params(self, N):
+        """One row per agent holding its firing level (``eps_low`` if given, else ``eps``),
+        (N, 1)."""
         return _column(self.firing_level, N, "eps")[:, None].copy()
 
     def threshold(self, t, lap_hat_inf=None, *, N=None):
+        """The firing level (..., N), constant in time (``lap_hat_inf`` or ``N`` only give the
+        shape; by default one value per ``eps``)."""
         eps = np.asarray(self.firing_level, dtype=np.float64)
         shape = self._agent_shape(t, None, None, lap_hat_inf, N if N is not None else eps.size)
         return np.broadcast_to(eps, shape).copy()
@@ -305,9 +312,11 @@ class DecayingEvent(_GapThreshold):
         self.alpha = _per_agent(alpha, "alpha", allow_zero=True)
 
     def params(self, N):
+        """The columns ``c0, c1, alpha``, one row per agent, (N, 3)."""
         return _columns(self, N)
 
     def threshold(self, t, lap_hat_inf=None, *, N=None):
+        """``c0 + c1 exp(-alpha t)`` (..., N) (:func:`decaying_threshold`)."""
         shape = self._agent_shape(t, None, None, lap_hat_inf, N)
         eps = decaying_threshold(_time(t), self.c0, self.c1, self.alpha)
         return np.broadcast_to(eps, shape).copy()
@@ -332,9 +341,11 @@ class StateEvent(_GapThreshold):
         self.sigma = _per_agent(sigma, "sigma", allow_zero=True)
 
     def params(self, N):
+        """The columns ``eps0, sigma``, one row per agent, (N, 2)."""
         return _columns(self, N)
 
     def threshold(self, t, lap_hat_inf=None, *, N=None):
+        """``eps0 + sigma * lap_hat_inf`` (..., N); ``lap_hat_inf`` is required."""
         lap = _need(lap_hat_inf, "lap_hat_inf", self)
         return self.eps0 + self.sigma * lap
 
@@ -361,9 +372,12 @@ class Combined(_GapThreshold):
         self.sigma = _per_agent(sigma, "sigma", allow_zero=True)
 
     def params(self, N):
+        """The columns ``c0, c1, alpha, sigma``, one row per agent, (N, 4)."""
         return _columns(self, N)
 
     def threshold(self, t, lap_hat_inf=None, *, N=None):
+        """``c0 + c1 exp(-alpha t) + sigma * lap_hat_inf`` (..., N) (:func:`combined_threshold`);
+        ``lap_hat_inf`` is required."""
         lap = _need(lap_hat_inf, "lap_hat_inf", self)
         return combined_threshold(_time(t), lap, self.c0, self.c1, self.alpha, self.sigma)
 
@@ -434,10 +448,13 @@ class Dynamic(Trigger):
             )
 
     def params(self, N):
+        """The columns of ``PARAMS`` and twice ``eta0`` (the internal variable's slots), (N, 8)."""
         return self.kernel_rows(_columns(self, N))
 
     @classmethod
     def kernel_rows(cls, values):
+        """``values`` (..., N, 6) with ``eta0`` appended twice (the internal variable at the start
+        of the piece and at the end of a trial piece), (..., N, 8)."""
         v = np.asarray(values, dtype=np.float64)
         eta0 = v[..., 5:6]
         # The internal variable at the start of the piece and at the end of a trial piece.
@@ -454,6 +471,8 @@ class Dynamic(Trigger):
         return -self.beta * eta + self.delta * self.static_condition(gap_sq, held_spread, degree)
 
     def phi(self, *, t, gap_sq=None, held_spread=None, degree=None, eta=None, **rest):
+        r""":math:`\phi_i = -\theta_i S_i - \eta_i` (..., N); ``gap_sq``, ``held_spread``,
+        ``degree`` and ``eta`` are required."""
         _check_signals(rest)
         e2 = _need(gap_sq, "gap_sq", self)
         q = _need(held_spread, "held_spread", self)
@@ -462,6 +481,8 @@ class Dynamic(Trigger):
         return -self.theta * self.static_condition(e2, q, d) - h
 
     def check(self, network):
+        """Raise :class:`DynamicAssumptionError` unless the graph is undirected, the algorithm is
+        the own-broadcast consensus form and the navigators are single integrators."""
         from navenv.dynamics import local_layout
 
         if network.graph.directed:
@@ -503,10 +524,13 @@ class Centralized(Trigger):
         self.sigma = _positive(sigma, "sigma")
 
     def params(self, N):
+        """``sigma`` for every agent, (N, 1)."""
         return np.full((N, 1), self.sigma)
 
     def phi(self, *, t, gap_norm2=None, lap_y_norm2=None, lapnorm: float = 1.0, N=None,
             gap_inf=None, **rest):
+        """``gap_norm2 - sigma * lap_y_norm2 / lapnorm`` (-1 while the gap is zero), the same for
+        every agent, (..., N); ``gap_inf`` or ``N`` gives the agent axis."""
         _check_signals(rest)
         # One value for all agents; -1 while the gap is zero (never at every substep).
         gap2 = _need(gap_norm2, "gap_norm2", self)
@@ -516,6 +540,8 @@ class Centralized(Trigger):
         return np.broadcast_to(val[..., None], shape).copy()
 
     def check(self, network):
+        """Raise :class:`InvalidArgumentError` unless the graph is undirected and the algorithm is
+        the own-broadcast consensus form."""
         if network.graph.directed:
             raise InvalidArgumentError(
                 "Centralized: the Dimarogonas-Johansson trigger assumes an undirected graph"

@@ -63,6 +63,7 @@ class Uniform:
 
     @property
     def abs_max(self) -> float:
+        """``max(|low|, |high|)``: the largest magnitude a draw can have."""
         return max(abs(self.low), abs(self.high))
 
 
@@ -84,6 +85,8 @@ class Uncertainty:
         return None
 
     def terms(self, N: int, n: int, m: int) -> list[Term]:
+        """The term table for N agents with n states and m outputs: one :class:`Term` per term,
+        each reading its ``size`` values of :meth:`sample`'s parameters, in order."""
         raise NotImplementedError
 
     def sample(self, rng: np.random.Generator, N: int, n: int, m: int) -> np.ndarray:
@@ -154,15 +157,19 @@ class Zero(Uncertainty):
     """No uncertainty: the real plant is the nominal model."""
 
     def terms(self, N, n, m):
+        """No terms."""
         return []
 
     def sample(self, rng, N, n, m):
+        """No parameters (an empty array)."""
         return np.zeros(0)
 
     def lipschitz(self, rho, graph, m=1):
+        """0."""
         return 0.0
 
     def bias_bound(self):
+        """0."""
         return 0.0
 
     def __repr__(self):
@@ -176,19 +183,24 @@ class Bias(Uncertainty):
         self.value = _param(value, "value")
 
     def terms(self, N, n, m):
+        """One bias term of ``N * n`` parameters."""
         return [Term(K.UNC_BIAS, N * n)]
 
     def sample(self, rng, N, n, m):
+        """The value drawn or broadcast to (N, n), flattened to (N * n,)."""
         return _draw(self.value, (N, n), rng, "value").ravel()
 
     def lipschitz(self, rho, graph, m=1):
+        """0: the bias does not depend on y."""
         return 0.0
 
     def bias_bound(self):
+        """The largest ``|value|`` (for :class:`Uniform`, its largest magnitude)."""
         return _abs_max(self.value)
 
     @property
     def is_random(self):
+        """True when ``value`` is a :class:`Uniform`."""
         return isinstance(self.value, Uniform)
 
     def __repr__(self):
@@ -204,9 +216,11 @@ class Sinusoid(Uncertainty):
         self.phase = _param(phase, "phase")
 
     def terms(self, N, n, m):
+        """One sine term of ``3 * N * n`` parameters."""
         return [Term(K.UNC_SINE, 3 * N * n)]
 
     def sample(self, rng, N, n, m):
+        """``(amplitude, frequency, phase)`` per agent and state, (N, n, 3) flattened."""
         shape = (N, n)
         a = _draw(self.amplitude, shape, rng, "amplitude")
         w = _draw(self.frequency, shape, rng, "frequency")
@@ -214,13 +228,16 @@ class Sinusoid(Uncertainty):
         return np.stack([a, w, ph], axis=-1).ravel()
 
     def lipschitz(self, rho, graph, m=1):
+        """0: the sinusoid does not depend on y."""
         return 0.0
 
     def bias_bound(self):
+        """The largest ``|amplitude|``."""
         return _abs_max(self.amplitude)
 
     @property
     def is_random(self):
+        """True when the amplitude, frequency or phase is a :class:`Uniform`."""
         return any(isinstance(v, Uniform) for v in (self.amplitude, self.frequency, self.phase))
 
     def __repr__(self):
@@ -250,12 +267,16 @@ class Linear(_GainTerm):
         self.gain = _param(gain, "gain")
 
     def terms(self, N, n, m):
+        """One linear term of ``N * n * m`` parameters."""
         return [Term(K.UNC_LINEAR, N * n * m)]
 
     def sample(self, rng, N, n, m):
+        """The gain drawn or broadcast to (N, n, m), flattened to (N * n * m,)."""
         return _draw(self.gain, (N, n, m), rng, "gain").ravel()
 
     def lipschitz(self, rho, graph, m=1):
+        """The largest row sum of ``|K_i|`` (a number or :class:`Uniform` gain: its largest
+        magnitude times m); independent of ``rho``."""
         if isinstance(self.gain, Uniform):
             return self.gain.abs_max * m
         g = np.abs(np.asarray(self.gain))
@@ -299,12 +320,18 @@ class Coupling(_GainTerm):
         self.relative = bool(relative)
 
     def terms(self, N, n, m):
+        """One coupling term of ``N * n * m`` parameters, with the activation and ``relative``
+        as its options."""
         return [Term(K.UNC_COUPLING, N * n * m, _ACTIVATIONS[self.activation], int(self.relative))]
 
     def sample(self, rng, N, n, m):
+        """The gain drawn or broadcast to (N, n, m), flattened to (N * n * m,)."""
         return _draw(self.gain, (N, n, m), rng, "gain").ravel()
 
     def lipschitz(self, rho, graph, m=1):
+        """``|G| m slope factor max_i d_i`` on the box: ``slope`` the activation's (``2 vmax`` for
+        ``square``, with ``vmax`` = 2 rho when relative, else rho; 1 otherwise), ``factor`` 2
+        when relative, else 1, and ``d_i`` the weighted in-degree."""
         vmax = 2.0 * rho if self.relative else rho
         slope = 2.0 * vmax if self.activation == "square" else 1.0
         g = _abs_max(self.gain)
@@ -347,9 +374,11 @@ class PaperI(_PaperTerm):
     code = K.UNC_PAPER_I
 
     def lipschitz(self, rho, graph, m=1):
+        """``math.inf``: :math:`x_4^{0.3}` is not Lipschitz at 0."""
         return math.inf
 
     def bias_bound(self):
+        """0.2."""
         return 0.2
 
 
@@ -359,10 +388,12 @@ class PaperII(_PaperTerm):
     code = K.UNC_PAPER_II
 
     def lipschitz(self, rho, graph, m=1):
+        """The largest row sum of ``|dDelta_i/dx|`` on the box ``|x_i| <= rho``."""
         # Row sums of |dDelta_i/dx| on the box: the largest is Delta_2's 1 + 2 rho + 3 rho^2.
         return float(max(2 * rho + 1, 1 + 2 * rho + 3 * rho**2, 6 * rho, 2.0))
 
     def bias_bound(self):
+        """0: the uncertainty vanishes at x = 0."""
         return 0.0
 
 
@@ -382,12 +413,16 @@ class Callback(Uncertainty):
         self._bias = math.inf if bias_bound is None else float(bias_bound)
 
     def terms(self, N, n, m):
+        """No compiled terms: the callback runs on the plain-Python integrator."""
         return []
 
     def sample(self, rng, N, n, m):
+        """No parameters (an empty array)."""
         return np.zeros(0)
 
     def make_callback(self, N: int, n: int):
+        """``fn`` wrapped to check its result: (N, n) (or flat (N * n,)) and finite, else
+        :class:`~navenv.errors.UncertaintyError`."""
         fn = self.fn
         shape = (N, n)
         flat_ok = {(N * n,)} | ({(N,)} if n == 1 else set())
@@ -410,9 +445,11 @@ class Callback(Uncertainty):
         return call
 
     def lipschitz(self, rho, graph, m=1):
+        """The ``lipschitz`` given at construction (``math.inf`` when none was)."""
         return self._lipschitz
 
     def bias_bound(self):
+        """The ``bias_bound`` given at construction (``math.inf`` when none was)."""
         return self._bias
 
     def __repr__(self):
@@ -434,31 +471,38 @@ class Sum(Uncertainty):
         self.parts = tuple(flat)
 
     def terms(self, N, n, m):
+        """The parts' terms, concatenated in order."""
         return [t for p in self.parts for t in p.terms(N, n, m)]
 
     def sample(self, rng, N, n, m):
+        """The parts' parameters, concatenated in order."""
         chunks = [p.sample(rng, N, n, m) for p in self.parts]
         return np.concatenate(chunks) if chunks else np.zeros(0)
 
     def check(self, N, n, m):
+        """Check every part, then the sum as a whole."""
         for p in self.parts:
             p.check(N, n, m)
         super().check(N, n, m)
 
     def make_callback(self, N, n):
+        """The callback of the part that is a :class:`Callback`, or None."""
         for p in self.parts:
             if isinstance(p, Callback):
                 return p.make_callback(N, n)
         return None
 
     def lipschitz(self, rho, graph, m=1):
+        """The sum of the parts' Lipschitz constants."""
         return float(sum(p.lipschitz(rho, graph, m) for p in self.parts))
 
     def bias_bound(self):
+        """The sum of the parts' bias bounds."""
         return float(sum(p.bias_bound() for p in self.parts))
 
     @property
     def is_random(self):
+        """True when any part is random."""
         return any(p.is_random for p in self.parts)
 
     def __repr__(self):
