@@ -48,6 +48,8 @@ class RLlibPolicy(Policy):
             raise InvalidArgumentError(f"mapping: no RL module for {missing}")
         self.modules = modules
         self.mapping = list(mapping)
+        #: The agents each module acts for (module id -> agent indices).
+        self.groups = {mid: [i for i, m in enumerate(self.mapping) if m == mid] for mid in modules}
         self.modes = (action_mode,)
         self.preferred_mode = action_mode
         self.obs_dim = int(obs_dim)
@@ -99,7 +101,9 @@ class RLlibPolicy(Policy):
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         with torch.no_grad():
             for mid, module in self.modules.items():
-                agents = [i for i, m in enumerate(self.mapping) if m == mid]
+                agents = self.groups[mid]
+                if not agents:
+                    continue
                 rows = x[:, agents].reshape(B * len(agents), -1)
                 logits = module.forward_inference({"obs": rows})["action_dist_inputs"]
                 dist = module.get_inference_action_dist_cls().from_logits(logits)

@@ -43,13 +43,14 @@ def overhead(timesteps: int, episodes: int, log=print) -> dict:
     import ray
 
     from train import sweep as S
+    from train.ray_map import connect
 
     spec = _spec(timesteps, episodes)
     trials = S.trial_specs(spec)
     root = Path(tempfile.mkdtemp(prefix="ray_scaling_"))
     seed_dir = root / "reference"
     t0 = time.perf_counter()
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    connect(num_cpus=1, log_to_driver=False)
     try:
         S._references(trials, seed_dir, 1, lambda m: None)
     finally:

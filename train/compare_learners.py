@@ -45,7 +45,9 @@ def _train_benchmarl(algorithm: str, agent_steps: int, lr: float, seed: int, out
                      env_kwargs: dict) -> tuple[str, int, float]:  # fmt: skip
     from train.benchmarl.cli import train as bm_train
 
-    n_agents = _n_agents(env_kwargs)
+    from navenv.env_core import NCSCore
+
+    n_agents = NCSCore(num_envs=1, **env_kwargs).N
     config = {"env_kwargs": dict(env_kwargs)} if env_kwargs else None
     summary = bm_train(algorithm, frames=-(-agent_steps // n_agents), lr=lr, seed=seed,
                        out=out, task_config=config, log=None)  # fmt: skip
@@ -62,12 +64,6 @@ def _train_ppo(agent_steps: int, lr: float, seed: int, out: Path, env_kwargs: di
     t0 = time.perf_counter()
     run_dir = ppo_train(cfg)
     return f"sb3:{run_dir / 'model.zip'}", agent_steps, time.perf_counter() - t0
-
-
-def _n_agents(env_kwargs: dict) -> int:
-    from navenv.env_core import NCSCore
-
-    return NCSCore(num_envs=1, **env_kwargs).N
 
 
 def _train(learner: str, agent_steps: int, lr: float, seed: int, out: Path, env_kwargs: dict):

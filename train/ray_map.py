@@ -19,11 +19,29 @@ from pathlib import Path
 
 from navenv.errors import NavenvError
 
-__all__ = ["RayMap", "RayMapError"]
+__all__ = ["RayMap", "RayMapError", "connect"]
 
 
 class RayMapError(NavenvError, RuntimeError):
     """A job failed on every attempt Ray Tune gave it."""
+
+
+def connect(address: str | None = None, num_cpus: int | None = None, *,
+            log_to_driver: bool = True) -> bool:  # fmt: skip
+    """Join the cluster at ``address`` (or ``RAY_ADDRESS``), or start a local Ray with
+    ``num_cpus`` (this machine's by default); a Ray already initialised in the process is used.
+    True when this call started it, so that the caller shuts it down."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    if address:
+        ray.init(address=address, log_to_driver=log_to_driver)
+    else:
+        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+                 log_to_driver=log_to_driver)  # fmt: skip
+    return True
 
 
 def _trainable(config: dict, fn=None, jobs=None, plugins=()) -> None:
@@ -76,25 +94,12 @@ class RayMap:
             ray.shutdown()
             self._started = False
 
-    def _connect(self) -> None:
-        import ray
-
-        if ray.is_initialized():
-            return
-        address = self.address or os.environ.get("RAY_ADDRESS") or None
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=self.num_cpus or os.cpu_count(), include_dashboard=False,
-                     log_to_driver=False)  # fmt: skip
-        self._started = True
-
     def __call__(self, fn, jobs: list) -> list:
         if not jobs:
             return []
         from ray import tune
 
-        self._connect()
+        self._started = connect(self.address, self.num_cpus, log_to_driver=False) or self._started
         self.calls += 1
         keys = [f"{k:04d}" for k in range(len(jobs))]
         trainable = tune.with_resources(

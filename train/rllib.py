@@ -67,7 +67,8 @@ def build_config(env_kwargs: dict, *, policies: str = "shared", seed: int = 0,
     """RLlib's ``PPOConfig`` for navenv with ``env_kwargs``; ``batch`` env steps per iteration
     (each of them one sample per agent); ``training`` more keywords of
     ``PPOConfig.training`` (``gamma``, ``lambda_``, ``clip_param``, ...). Returns ``(config,
-    agent ids, module of each)``."""
+    layout)``, the layout ``{"agents", "mapping" (the module of each agent), "action_mode",
+    "obs_dim"}`` read from the env once."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.tune.registry import register_env
@@ -98,7 +99,9 @@ def build_config(env_kwargs: dict, *, policies: str = "shared", seed: int = 0,
         .debugging(seed=int(seed))
         .reporting(metrics_num_episodes_for_smoothing=10)
     )
-    return config, agents, mapping
+    layout = {"agents": agents, "mapping": mapping, "action_mode": probe.core.cfg.action_mode,
+              "obs_dim": int(probe.observation_space(agents[0]).shape[0])}  # fmt: skip
+    return config, layout
 
 
 def train(env_kwargs: dict | None = None, *, timesteps: int = 100_000, out="runs/rllib",
@@ -108,21 +111,16 @@ def train(env_kwargs: dict | None = None, *, timesteps: int = 100_000, out="runs
     """Train (the module docstring); returns the run's ``rllib.json`` contents."""
     import ray
 
-    import navenv
-
     env_kwargs = dict(env_kwargs or {})
     if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
         raise InvalidArgumentError(f"timesteps: expected a positive int, got {timesteps!r}")
-    config, agents, mapping = build_config(env_kwargs, policies=policies, seed=seed,
-                                           **config_kwargs)  # fmt: skip
+    config, layout = build_config(env_kwargs, policies=policies, seed=seed, **config_kwargs)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False)  # fmt: skip
-    N = len(agents)
-    probe = navenv.parallel_env(**env_kwargs)
+    from train.ray_map import connect
+
+    started = connect(address, log_to_driver=False)
+    N = len(layout["agents"])
     history = []
     t0 = time.perf_counter()
     algo = config.build_algo()
@@ -151,12 +149,11 @@ def train(env_kwargs: dict | None = None, *, timesteps: int = 100_000, out="runs
     import gymnasium
 
     meta = {
-        "format": 1, "checkpoint": "checkpoint", "action_mode": probe.core.cfg.action_mode,
-        "obs_dim": int(probe.observation_space(agents[0]).shape[0]), "agents": agents,
-        "mapping": mapping, "policies": policies, "env_kwargs": env_kwargs, "seed": seed,
+        "format": 1, "checkpoint": "checkpoint", **layout, "policies": policies,
+        "env_kwargs": env_kwargs, "seed": seed,
         "agent_steps": steps, "iterations": len(history), "seconds": seconds,
         "agent_steps_per_second": steps / seconds, "history": history,
-        "config": {k: v for k, v in config_kwargs.items()},
+        "config": dict(config_kwargs),
         "versions": {"ray": ray.__version__, "gymnasium": gymnasium.__version__},
     }  # fmt: skip
     if compare_front:

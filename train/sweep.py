@@ -262,6 +262,8 @@ SAMPLE_DISTRIBUTIONS = ("uniform", "loguniform", "randint", "lograndint")
 def parse_sample(items) -> dict[str, list]:
     """``["FIELD=DIST:LO:HI", ...]`` -> ``{field: [dist, lo, hi]}`` (a float or int PPOConfig
     field; ``randint`` draws integers in ``[LO, HI)``, as Tune's domains do)."""
+    from train.ppo_config import _split_optional
+
     hints = _field_types()
     out: dict[str, list] = {}
     for item in items or ():
@@ -274,8 +276,6 @@ def parse_sample(items) -> dict[str, list]:
                             "learning_rate=loguniform:1e-4:1e-3")
         if field in OWN_FLAGS:
             raise GridError(f"--sample {item!r}: {field} is set by {OWN_FLAGS[field]}")
-        from train.ppo_config import _split_optional
-
         tp = _split_optional(hints[field])[0] if field in hints else None
         want = int if parts[0].endswith("randint") else float
         if tp not in (int, float) or (want is int and tp is not int):
@@ -535,31 +535,35 @@ def _train_rllib(trial: dict, run_dir: Path) -> tuple[str, dict]:
     import torch
 
     from train import rllib as trl
-    from train.ppo_config import PPOConfig, env_kwargs
+    from train.ppo_config import PPOConfig
 
     cfg = PPOConfig(**trial["ppo"]).validate()
+    kw, _, price = _trial_env(cfg)
     torch.set_num_threads(cfg.torch_threads)
     extra = {"gamma": cfg.gamma, "lambda_": cfg.gae_lambda, "clip_param": cfg.clip_range,
              "entropy_coeff": cfg.ent_coef, "vf_loss_coeff": cfg.vf_coef,
              "grad_clip": cfg.max_grad_norm}  # fmt: skip
-    meta = trl.train(env_kwargs(cfg), timesteps=cfg.total_timesteps, out=run_dir,
+    meta = trl.train(kw, timesteps=cfg.total_timesteps, out=run_dir,
                      seed=cfg.seed, log=None, lr=cfg.learning_rate, hidden=cfg.net_arch,
                      batch=cfg.n_steps * cfg.num_envs, minibatch=cfg.batch_size,
                      epochs=cfg.n_epochs, training=extra)  # fmt: skip
     return f"rllib:{run_dir}", {
         "model": str(run_dir),
         "agent_steps": meta["agent_steps"],
-        "comm_cost": _env_comm_cost(cfg),
+        "comm_cost": price,
         "torch_threads": cfg.torch_threads,
     }
 
 
-def _env_comm_cost(cfg) -> float:
+def _trial_env(cfg) -> tuple[dict, int, float]:
+    """The env keywords of a trial's PPOConfig, its number of agents and its price of a
+    broadcast (the env's default resolved), from one env core."""
     from navenv.env_core import NCSCore
     from train.ppo_config import env_kwargs
 
-    return float(NCSCore(1, **env_kwargs(cfg)).cfg.comm_cost)
-
+    kw = env_kwargs(cfg)
+    core = NCSCore(1, **kw)
+    return kw, core.N, float(core.cfg.comm_cost)
 
 
 def _train_mappo(trial: dict, run_dir: Path) -> tuple[str, dict]:
@@ -570,11 +574,11 @@ def _train_mappo(trial: dict, run_dir: Path) -> tuple[str, dict]:
     actor's hidden layers and initial log std."""
     from train.mappo import MAPPOConfig
     from train.mappo import train as mappo_train
-    from train.ppo_config import PPOConfig, env_kwargs
+    from train.ppo_config import PPOConfig
 
     cfg = PPOConfig(**trial["ppo"]).validate()
-    kw = env_kwargs(cfg)
-    N = _n_agents(kw)
+    kw, N, price = _trial_env(cfg)
+    kw = dict(kw)
     samples = cfg.n_steps * cfg.num_envs * N
     mcfg = MAPPOConfig(
         total_timesteps=cfg.total_timesteps, seed=cfg.seed, num_envs=cfg.num_envs,
@@ -592,15 +596,9 @@ def _train_mappo(trial: dict, run_dir: Path) -> tuple[str, dict]:
     return f"mappo:{run}", {
         "model": str(run / "policy.pt"),
         "agent_steps": cfg.total_timesteps,
-        "comm_cost": _env_comm_cost(cfg),
+        "comm_cost": price,
         "torch_threads": cfg.torch_threads,
     }
-
-
-def _n_agents(env_kwargs: dict) -> int:
-    from navenv.env_core import NCSCore
-
-    return NCSCore(1, **env_kwargs).N
 
 
 _TRAIN = {"sb3": _train_sb3, "rllib": _train_rllib, "mappo": _train_mappo}
@@ -964,21 +962,6 @@ def format_aggregate(agg: list[dict]) -> str:
 
 
 # -- the sweep ----------------------------------------------------------------------------------
-def _connect(address: str | None, num_cpus: int | None) -> bool:
-    """Join the cluster at ``address`` (or RAY_ADDRESS), or start a local Ray; True when this
-    call started it (and so shuts it down). A Ray already initialised in the process is used."""
-    import ray
-
-    if ray.is_initialized():
-        return False
-    address = address or os.environ.get("RAY_ADDRESS") or None
-    if address:
-        ray.init(address=address)
-    else:
-        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False)
-    return True
-
-
 def sweep(
     spec: dict,
     out,
@@ -996,6 +979,7 @@ def sweep(
     from ray import tune
 
     from navenv.plugins import loaded_plugins
+    from train.ray_map import connect
 
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     out = Path(out).resolve()
@@ -1025,7 +1009,7 @@ def sweep(
     try:
         cached = all((out / "references" / f"{t['reference']}.pkl").exists() for t in trials)
         if todo or not cached:  # a finished sweep with its references needs no Ray
-            started = _connect(address, num_cpus)
+            started = connect(address, num_cpus)
         refs = _references(trials, out, cpus_per_trial, log)
         if todo:
             hooks = {k: os.environ.get(v) for k, v in _HOOKS.items()}
