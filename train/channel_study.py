@@ -55,6 +55,7 @@ def tolerance_table(factors=(0.5, 0.9, 1.5, 3.0)) -> str:
 
 
 def channel_name(delay: float, loss: float) -> str | None:
+    """The ``channel`` spec of a constant delay and a Bernoulli loss rate (None: ideal)."""
     parts = ([f"delay:{delay:g}"] if delay else []) + ([f"bernoulli:{loss:g}"] if loss else [])
     return "+".join(parts) or None
 
@@ -82,6 +83,7 @@ def study(policies: dict, episodes: int, seed: int) -> dict:
 
 
 def figure(results: dict, path: Path) -> None:
+    """Plot error (95% CI) and broadcast rate against delay and loss; write the PNG to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -110,6 +112,7 @@ def figure(results: dict, path: Path) -> None:
 
 
 def format_table(results: dict) -> str:
+    """The text table of ``error @ rate`` per grid point and policy, for each axis."""
     lines = []
     for axis in ("delay", "loss"):
         labels = list(results[axis])
@@ -123,6 +126,7 @@ def format_table(results: dict) -> str:
 
 
 def main(argv=None) -> dict:
+    """Train the two PPO policies, run :func:`study`, write the figure and JSON; the results."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--timesteps", type=int, default=1_000_000, help="PPO agent-steps per policy")
     ap.add_argument("--episodes", type=int, default=50, help="held-out episodes per point")

@@ -198,6 +198,7 @@ def check_args(args) -> None:
 
 
 def main(argv=None) -> dict:
+    """Parse and check the CLI arguments, then :func:`compare`; its results."""
     from navenv import log_to_stderr
 
     log_to_stderr()  # the one-off compile notice, and the library's log lines

@@ -173,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> dict:
+    """The command line: calibrate the prices, judge the policy at each, print the table."""
     args = build_parser().parse_args(argv)
     kw = env_kwargs_from_args(args)
     if args.comm_cost is not None:

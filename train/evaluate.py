@@ -458,6 +458,7 @@ class Envelope:
 
     @property
     def rate_range(self) -> tuple[float, float]:
+        """The lowest and highest rate any curve covers (NaN without curves)."""
         if not self.curves:
             return math.nan, math.nan
         return (min(float(c.rates[0]) for c in self.curves),
@@ -832,6 +833,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> dict:
+    """The command line: evaluate the policies and print the table; returns the results."""
     ap = build_parser()
     args = ap.parse_args(argv)
     if not args.policies and not args.sweep:

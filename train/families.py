@@ -70,10 +70,12 @@ class Family:
 
     @property
     def label(self) -> str:
+        """The family's name with its ``@mode``."""
         return f"{self.name}@{self.mode}"
 
     @property
     def trigger_class(self) -> type:
+        """The trigger class of the family (``navenv.triggers.TRIGGER_FAMILIES``)."""
         return T.TRIGGER_FAMILIES[self.name][0]
 
     def repair(self, params: np.ndarray) -> np.ndarray:
@@ -159,14 +161,17 @@ class Space:
 
     @property
     def n_sets(self) -> int:
+        """The number of parameter sets (1 when shared, else the number of classes)."""
         return 1 if self.classes is None else int(self.classes.max()) + 1
 
     @property
     def dim(self) -> int:
+        """The length of the unit-coordinate vector (sets times the family's dims)."""
         return self.n_sets * len(self.family.dims)
 
     @property
     def label(self) -> str:
+        """The family's label, with ``/degree`` when the sets are per class."""
         return self.family.label + ("" if self.classes is None else "/degree")
 
     def decode(self, u: np.ndarray) -> np.ndarray:
@@ -269,6 +274,7 @@ class BatchEvaluator:
         return core
 
     def __call__(self, family: Family, params: np.ndarray) -> dict:
+        """``{metric: (P, K) array}`` of ``family`` at ``params`` (P, N, k) (class docstring)."""
         from train.evaluate import run_episodes
 
         params = family.repair(np.asarray(params, dtype=np.float64))

@@ -156,6 +156,7 @@ def rate_table(results: dict, env, old, learned: str) -> list[dict]:
 
 
 def format_summary(s: dict, learned: str) -> str:
+    """The main job's summary ``s`` as the lines it prints."""
     from train.tune import format_difference
 
     lines = []
@@ -235,6 +236,7 @@ def train_ppo(args, out: Path) -> tuple[str, dict]:
 
 
 def main(argv=None) -> dict:
+    """The main job: train, compare with the tuned front, write the summary and figures."""
     ap = argparse.ArgumentParser(prog="python -m train", description=__doc__.splitlines()[0])
     ap.add_argument("--trainer", choices=("es", "ppo"), default="es",
                     help="es (default): evolution strategies on a residual MLP over the tuned "

@@ -75,6 +75,7 @@ class MAPPOConfig:
     progress: bool = True
 
     def env(self) -> dict:
+        """The ``NCSCore`` keywords of this config (scenario, action mode, cost, channel, ...)."""
         kw = {"scenario": self.scenario, "action_mode": self.action_mode, **self.env_kwargs}
         if self.comm_cost is not None:
             kw["comm_cost"] = self.comm_cost
@@ -95,6 +96,7 @@ class RunningStats:
         self.count = 1e-4
 
     def update(self, x: np.ndarray) -> None:
+        """Fold the samples ``x`` (..., *shape) into the running mean and variance."""
         x = np.asarray(x, dtype=np.float64).reshape(-1, *self.mean.shape)
         bm, bv, bc = x.mean(axis=0), x.var(axis=0), x.shape[0]
         delta = bm - self.mean
@@ -105,6 +107,7 @@ class RunningStats:
         self.count = tot
 
     def normalise(self, x: np.ndarray) -> np.ndarray:
+        """``x`` standardised by the running stats, clipped to ``CLIP_OBS`` (float32)."""
         z = (np.asarray(x, dtype=np.float64) - self.mean) / np.sqrt(self.var + 1e-8)
         return np.clip(z, -CLIP_OBS, CLIP_OBS).astype(np.float32)
 
@@ -346,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> Path:
+    """Train the config of the CLI arguments; the run folder."""
     args = build_parser().parse_args(argv)
     cfg = MAPPOConfig(**vars(args))
     return train(cfg)

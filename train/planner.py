@@ -94,14 +94,17 @@ class RolloutPlanner(Policy):
         self.decisions = 0
 
     def native_env_kwargs(self) -> dict:
+        """The env settings under which the base trigger runs natively."""
         return {"action_mode": "broadcast", "trigger": self.base}
 
     def mode_of(self, binding) -> str:
+        """``"native"`` when the env's base trigger is ``base``, else the env's action mode."""
         base = binding.base_trigger
         return "native" if base is not None and self.base.same_as(base, binding.N) else (
             binding.action_mode)
 
     def bind(self, env):
+        """Bind to ``env`` (ideal channel only) and build the candidates; returns ``self``."""
         super().bind(env)
         core = self._core
         if core.cfg.channel is not None:
@@ -115,6 +118,7 @@ class RolloutPlanner(Policy):
         return self
 
     def reset(self, seed=None) -> None:
+        """Start a new episode batch (no held threshold to restore)."""
         self._held = None
 
     def _act(self, obs, state):
@@ -283,6 +287,7 @@ def format_rows(out: dict) -> str:
 
 
 def main(argv=None) -> dict:
+    """Run the planner at the prices of the CLI arguments, print and write the rows."""
     ap = argparse.ArgumentParser(prog="python -m train.planner", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     add_env_arguments(ap)

@@ -545,6 +545,7 @@ def resume(checkpoint, **overrides) -> Path:
 
 
 def main(argv: list[str] | None = None) -> Path:
+    """Train the config of the CLI arguments and print the last evaluation; the run folder."""
     cfg = parse_config(argv)
     try:
         run_dir = train(cfg)

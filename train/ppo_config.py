@@ -205,6 +205,7 @@ class PPOConfig:
         return self
 
     def to_dict(self) -> dict:
+        """The config as a plain dict (``dataclasses.asdict``)."""
         return dataclasses.asdict(self)
 
 

@@ -95,6 +95,7 @@ class RayMap:
             self._started = False
 
     def __call__(self, fn, jobs: list) -> list:
+        """``[fn(job) for job in jobs]``, each job one Ray Tune trial (in the order of ``jobs``)."""
         if not jobs:
             return []
         from ray import tune

@@ -49,6 +49,7 @@ def curve(eps_grid, *, episodes: int = 32, seed: int = 10_000, **env_kwargs) -> 
 
 
 def main(argv=None) -> list[dict]:
+    """Print the constant-eps curve of the CLI arguments and the best eps; the rows."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=32)
     ap.add_argument("--seed", type=int, default=10_000)

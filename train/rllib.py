@@ -204,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> dict:
+    """Check the CLI arguments and train; the run's ``rllib.json`` contents."""
     from navenv import log_to_stderr
 
     log_to_stderr()  # the one-off compile notice, and the library's log lines

@@ -53,6 +53,7 @@ class Point:
     round: int = 0
 
     def to_json(self) -> dict:
+        """The point as a JSON-ready dict (its space label, params, metrics and round)."""
         return {"space": self.label, "params": self.params.tolist(), "rate": self.rate,
                 "error": self.error, "return": self.ret, "round": self.round}  # fmt: skip
 
@@ -67,20 +68,24 @@ class RateBins:
         self.best: list[Point | None] = [None] * n
 
     def index(self, rate: float) -> int:
+        """The bin of ``rate`` (-1 outside the bins)."""
         if not (rate >= self.edges[0] and rate < self.edges[-1]):
             return -1
         return int(np.searchsorted(self.edges, rate, side="right") - 1)
 
     def centre(self, j: int) -> float:
+        """The geometric centre of bin ``j``."""
         return float(math.sqrt(self.edges[j] * self.edges[j + 1]))
 
     def add(self, p: Point) -> None:
+        """Keep ``p`` as its bin's best when its error is finite and lower."""
         j = self.index(p.rate)
         if j >= 0 and np.isfinite(p.error) and (self.best[j] is None
                                                 or p.error < self.best[j].error):  # fmt: skip
             self.best[j] = p
 
     def occupied(self) -> list[tuple[int, Point]]:
+        """``(bin, best point)`` of every non-empty bin."""
         return [(j, p) for j, p in enumerate(self.best) if p is not None]
 
 

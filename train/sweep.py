@@ -1078,6 +1078,7 @@ def _row_writer(out: Path):
 
 # -- command line -------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m train.sweep``."""
     ap = argparse.ArgumentParser(
         prog="python -m train.sweep",
         description="Training runs (seeds, broadcast prices, env options, PPOConfig grids) as Ray "
@@ -1241,6 +1242,7 @@ def _spec_from_args(args, ap) -> tuple[dict, Path]:
 
 
 def main(argv=None) -> dict:
+    """Run (or resume) the sweep of the CLI arguments and print its aggregate; the result."""
     from navenv.plugins import load_plugins
 
     ap = build_parser()

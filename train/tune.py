@@ -584,6 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> dict:
+    """Tune the front (or, with ``--target-rate``, one rate) of the CLI arguments; its data."""
     ap = build_parser()
     args = ap.parse_args(argv)
     env_kwargs = env_kwargs_from_args(args)

@@ -98,6 +98,7 @@ class NCSVecEnv(VecEnv):
         return super().seed(seed)
 
     def reset(self) -> np.ndarray:
+        """Reset the core with the pending seed and options; observations (B * N, D)."""
         seed = self._seeds[0]
         options = self._shared_options()
         obs, info = self.core.reset(seed=seed, options=options)
@@ -119,6 +120,7 @@ class NCSVecEnv(VecEnv):
         return dict(first) if first else None
 
     def step_async(self, actions: np.ndarray) -> None:
+        """Store the actions (one per sub-env) for :meth:`step_wait`."""
         a = np.asarray(actions)
         if a.size != self.num_envs:
             raise ValueError(
@@ -128,6 +130,7 @@ class NCSVecEnv(VecEnv):
         self._actions = a.reshape(self._act_shape)
 
     def step_wait(self):
+        """Step the core with the stored actions; SB3's ``(obs, rewards, dones, infos)``."""
         if self._actions is None:
             raise RuntimeError("step_wait called without step_async")
         actions, self._actions = self._actions, None
@@ -151,6 +154,7 @@ class NCSVecEnv(VecEnv):
         return obs.reshape(n, -1), rew.reshape(n), dones, infos
 
     def close(self) -> None:
+        """Drop the core's state."""
         self.core.state = None
 
     # -- attributes ----------------------------------------------------------------------------
@@ -189,9 +193,11 @@ class NCSVecEnv(VecEnv):
         return [result for _ in idx]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        """False for each index (there are no Gymnasium wrappers inside)."""
         return [False for _ in self._indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
+        """None for each sub-env (no rendering)."""
         return [None for _ in range(self.num_envs)]
 
     # -- helpers -------------------------------------------------------------------------------

@@ -240,6 +240,7 @@ def _format(s: dict) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m train.benchmarl``."""
     ap = argparse.ArgumentParser(prog="python -m train.benchmarl",
                                  description=__doc__.split("\n\n")[0])  # fmt: skip
     ap.add_argument("--algorithm", required=True, choices=sorted(ALGORITHMS))
@@ -269,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> dict:
+    """Check the arguments and train; the run's summary (:func:`train`)."""
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.threads:

@@ -35,6 +35,7 @@ def hydra_experiment(cfg: DictConfig) -> None:
 
 
 def main(argv=None) -> None:
+    """Run :func:`hydra_experiment` on ``argv``, with navenv's configs on Hydra's search path."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not any(a.startswith("hydra.searchpath") for a in args):
         args.append(f"hydra.searchpath=[file://{CONF_DIR}]")

@@ -135,27 +135,34 @@ class NavenvClass(TaskClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:  # fmt: skip
+        """A factory of one :class:`NCSTorchRLEnv` of ``num_envs`` copies (categorical actions)."""
         kwargs = self.env_kwargs(continuous_actions)
         # Categorical (int64) broadcast actions, as BenchMARL asks of VMAS and PettingZoo.
         return lambda: NCSTorchRLEnv(num_envs, categorical_actions=True, seed=seed,
                                      device=device, **kwargs)  # fmt: skip
 
     def supports_continuous_actions(self) -> bool:
+        """Whether the action mode allows continuous (threshold) actions."""
         return self.config["action_mode"] in ("auto", "threshold")
 
     def supports_discrete_actions(self) -> bool:
+        """Whether the action mode allows discrete (broadcast) actions."""
         return self.config["action_mode"] in ("auto", "broadcast")
 
     def has_render(self, env: EnvBase) -> bool:
+        """False: navenv tasks do not render."""
         return False
 
     def max_steps(self, env: EnvBase) -> int:
+        """The env's ``max_cycles`` (decisions per episode)."""
         return int(_base(env).core.cfg.max_cycles)
 
     def group_map(self, env: EnvBase) -> dict[str, list[str]]:
+        """The env's agent groups (group name -> agent names)."""
         return _base(env).group_map
 
     def observation_spec(self, env: EnvBase) -> Composite:
+        """The unbatched spec of each group's ``observation`` only."""
         spec = env.full_observation_spec_unbatched.clone()
         for group in self.group_map(env):
             for key in list(spec[group].keys()):
@@ -166,6 +173,7 @@ class NavenvClass(TaskClass):
         return spec
 
     def info_spec(self, env: EnvBase) -> Composite | None:
+        """The unbatched spec of each group's ``info`` only."""
         spec = env.full_observation_spec_unbatched.clone()
         for group in self.group_map(env):
             for key in list(spec[group].keys()):
@@ -176,19 +184,23 @@ class NavenvClass(TaskClass):
         return spec
 
     def state_spec(self, env: EnvBase) -> Composite | None:
+        """The unbatched spec of the global ``state`` (None without ``return_state``)."""
         spec = env.full_observation_spec_unbatched
         if "state" in spec.keys():
             return Composite({"state": spec["state"].clone()})
         return None
 
     def action_spec(self, env: EnvBase) -> Composite:
+        """The env's unbatched action spec."""
         return env.full_action_spec_unbatched
 
     def action_mask_spec(self, env: EnvBase) -> Composite | None:
+        """None: navenv has no action masks."""
         return None
 
     @staticmethod
     def env_name() -> str:
+        """The environment name, ``navenv``."""
         return ENV_NAME
 
 
@@ -200,6 +212,7 @@ class NavenvTask(Task):
 
     @staticmethod
     def associated_class():
+        """The task class, :class:`NavenvClass`."""
         return NavenvClass
 
     def get_from_yaml(self, path: str | None = None) -> NavenvClass:
