@@ -311,17 +311,31 @@ def env_settings(scenario: str | None = "paper", *, names: dict | None = None,
             f"{names.get('scenario', 'scenario')}: unknown {scenario!r}; valid are {known} (a "
             "scenario registered by a module of yours needs --plugin MODULE)"
         )
-    accepted = scenarios.scenario_parameters(scenario)
-    for key in pieces:
-        if key not in accepted:
-            raise InvalidArgumentError(
-                f"{names.get(key, key)} does not apply to scenario {scenario!r} (its "
-                f"parameters: {list(accepted)}); choose a scenario that takes it, e.g. "
-                + (f"{names['scenario']} consensus" if "scenario" in names else
-                   "scenario='consensus'")
-            )
-    skw = {**(kw.pop("scenario_kwargs", None) or {}), **pieces}
+    skw = scenario_keywords(scenario, pieces, kw.pop("scenario_kwargs", None), names)
     return {"scenario": scenario, **kw, **({"scenario_kwargs": skw} if skw else {})}
+
+
+def scenario_keywords(scenario: str, pieces: dict, scenario_kwargs: dict | None = None,
+                      names: dict | None = None) -> dict:  # fmt: skip
+    """The keywords of the named ``scenario``: ``scenario_kwargs`` with the flat ``pieces``
+    (``num_agents``, ``graph``, ...) merged in, each checked against the scenario's parameters
+    (the one check, for the env's keywords and the tools' flags alike); ``names`` maps a
+    setting to how the caller spells it (a flag), for the errors."""
+    names = names or {}
+    params = list(scenario_parameters(scenario))
+    foreign = [k for k in pieces if k not in params]
+    if foreign:
+        hint = (f"{names['scenario']} consensus" if "scenario" in names
+                else "scenario='consensus'")  # fmt: skip
+        raise InvalidArgumentError(
+            f"{', '.join(names.get(k, k) for k in foreign)} does not apply to scenario "
+            f"{scenario!r} (its parameters: {params}); choose a scenario that takes it, e.g. "
+            f"{hint}, or build the network from pieces without a scenario name"
+        )
+    clash = sorted(set(pieces) & set(scenario_kwargs or {}))
+    if clash:
+        raise InvalidArgumentError(f"{clash} given both directly and in scenario_kwargs")
+    return {**(scenario_kwargs or {}), **pieces}
 
 
 def _network(kw) -> Network:
@@ -332,17 +346,7 @@ def _network(kw) -> Network:
     given = [name for name, v in (("scenario", scenario), ("network", network)) if v is not None]
     if pieces and isinstance(scenario, str) and network is None:
         # A named scenario's own keywords (consensus: num_agents, graph, ...) go to it.
-        params = scenario_parameters(scenario)
-        foreign = sorted(set(pieces) - set(params))
-        if foreign:
-            raise InvalidArgumentError(
-                f"scenario {scenario!r} does not take {foreign} (its parameters: {params}); "
-                "build the network from pieces without scenario=, or pass network="
-            )
-        clash = sorted(set(pieces) & set(scenario_kwargs or {}))
-        if clash:
-            raise InvalidArgumentError(f"{clash} given both directly and in scenario_kwargs")
-        scenario_kwargs = {**(scenario_kwargs or {}), **pieces}
+        scenario_kwargs = scenario_keywords(scenario, pieces, scenario_kwargs)
         pieces = {}
     if pieces and given:
         raise InvalidArgumentError(

@@ -480,8 +480,8 @@ def test_unknown_keyword_lists_the_valid_ones():
     ("kw", "error", "pattern"),
     [
         ({"scenario": "paper", "graph": "ring"}, InvalidArgumentError,
-         r"'paper' does not take \['graph'\] \(its parameters: \['uncertainty'"),
-        ({"scenario": "paper", "num_agents": 6}, InvalidArgumentError, "does not take"),
+         r"graph does not apply to scenario 'paper' \(its parameters: \['uncertainty'"),
+        ({"scenario": "paper", "num_agents": 6}, InvalidArgumentError, "does not apply"),
         ({"scenario": "consensus", "num_agents": 6, "scenario_kwargs": {"num_agents": 5}},
          InvalidArgumentError, "both directly and in scenario_kwargs"),
         ({"network": navenv.scenarios.paper(), "omega": 3.0}, InvalidArgumentError, "not both"),
