@@ -17,6 +17,9 @@ Grammar (numbers in Python float syntax)::
     always                    Always()                         every decision instant
     never                     Never()                          only the t = 0 broadcasts
     random:P                  Random(P)                        probability P per decision instant
+    priced:C1=RULE1;C2=RULE2  PricedRule(...)                  a threshold rule per price, read
+                                                               from the comm_cost observation
+                                                               (``agents.priced``)
     sb3:PATH                  SB3Policy.load(PATH)             a trained stable-baselines3 model
     torch:PATH                TorchPolicy.load(PATH)           a train.es or train.mappo policy
                                                                (run folder or its policy.pt;
@@ -174,6 +177,10 @@ def make_policy(spec) -> Policy:
                 f"policy {spec!r}: the {family!r} loader returned {type(policy).__name__}, not "
                 "an agents.base.Policy"
             )
+    elif family == "priced":
+        from agents.priced import parse_priced
+
+        policy = parse_priced(rest, spec, make_policy)
     elif family in ANALYTIC_FAMILIES:
         cls, nparams = ANALYTIC_FAMILIES[family]
         if "/" in rest and nparams > 0:
@@ -192,7 +199,7 @@ def make_policy(spec) -> Policy:
     else:
         raise UnknownNameError(
             f"policy {spec!r}: unknown family {family!r}; valid are "
-            f"{[*ANALYTIC_FAMILIES, *POLICY_LOADERS]}\n{GRAMMAR}"
+            f"{[*ANALYTIC_FAMILIES, 'priced', *POLICY_LOADERS]}\n{GRAMMAR}"
         )
     policy.name = spec
     return policy
