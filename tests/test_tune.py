@@ -11,7 +11,7 @@ import pytest
 
 from train import front as F
 from train import tune as TU
-from train.evaluate import EVAL_SEED, TRAIN_SEED_LIMIT
+from train.evaluate import EVAL_SEED, TRAIN_SEED_LIMIT, evaluate
 from train.families import FAMILIES, BatchEvaluator, Space, policy_name
 from train.search import Point, front, interpolate, thin
 
@@ -120,6 +120,29 @@ def test_stale_or_missing_front_files_are_refused(tmp_path):
         F.load_front(stale, {"scenario": "paper"})
     with pytest.raises(F.StaleFrontError, match="no tuned front"):
         F.load_front(tmp_path / "missing.json", {"scenario": "paper"})
+
+
+def test_a_lower_threshold_floor_keeps_the_front_valid(tmp_path):
+    """Under an eps_min below the file's, no point of the front acts otherwise: native points
+    do not read it and no threshold-mode point goes below the file's floor. A higher eps_min,
+    or a point below the file's floor, makes the file stale."""
+    path = F.default_front_path({"scenario": "paper"})
+    data = F.load_front(path, {"scenario": "paper"})
+    assert F.threshold_floor(data) == pytest.approx(data["key"]["eps_min"])
+    F.load_front(path, {"scenario": "paper", "eps_min": 0.002})
+    with pytest.raises(F.StaleFrontError, match="eps_min"):
+        F.load_front(path, {"scenario": "paper", "eps_min": 0.02})
+    low = json.loads(json.dumps(data))
+    low["curves"]["event (one-parameter)"][0]["policy"] = "event:0.005@threshold"
+    clipped = tmp_path / "paper.json"
+    clipped.write_text(json.dumps(low))
+    with pytest.raises(F.StaleFrontError, match="eps_min"):
+        F.load_front(clipped, {"scenario": "paper", "eps_min": 0.002})
+    # The same threshold-mode point on the same episodes under both floors.
+    name = next(p["policy"] for p in data["curves"]["tuned"] if p["policy"].endswith("@threshold"))
+    a, b = (evaluate([name], 4, 10**6, horizon=2.0, eps_min=e)[name] for e in (0.01, 0.002))
+    assert a["broadcast_rate"] == b["broadcast_rate"]
+    assert a["nav_ideal_error_mean"] == pytest.approx(b["nav_ideal_error_mean"], rel=1e-6)
 
 
 def test_shipped_front_is_dense_and_holds_parameters():

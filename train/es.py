@@ -59,6 +59,7 @@ class ESConfig:
     base: str | None = None  # a threshold-mode analytic rule the MLP corrects
     scale: float = 1.0  # largest change of log eps the MLP can make
     fitness: str = "return"  # "return" (mean episode return) or "episode-rank"
+    oracle: str = ""  # diagnostic: "own" or "full" also read errors from the global state
     seed: int = 0
     scenario: str = "paper"
     comm_cost: float | None = None
@@ -69,6 +70,7 @@ class ESConfig:
     run_dir: str = "runs/es"
 
     def env(self) -> dict:
+        """The env keywords of the search (scenario, env options, price)."""
         kw = {"scenario": self.scenario, **self.env_kwargs}
         if self.comm_cost is not None:
             kw["comm_cost"] = self.comm_cost
@@ -118,6 +120,38 @@ class MLP:
         return h[..., 0]
 
 
+#: Scale of the oracle's error features (the nav-ideal errors of the paper scenario at 1-2
+#: broadcasts / agent / s are a few hundredths).
+ORACLE_SCALE = 0.05
+
+
+def oracle_features(binding, state: np.ndarray, kind: str = "own") -> np.ndarray:
+    """Features no agent can observe, read from the global state, over ``ORACLE_SCALE`` and
+    clipped to [-CLIP_OBS, CLIP_OBS]: ``"own"`` (B, N, m + 1), each agent's signed nav-ideal
+    error ``y_s - y_id`` and the network's largest ``||y_s - y_id||_inf`` (what the error
+    metric takes); ``"full"`` (B, N, 2 N m + N), every agent's signed error and gap
+    ``y_s - yhat`` and the agent's index one-hot (the whole network's information)."""
+    N, m, lay = binding.N, binding.m, binding.state_block
+    d = lay["size"].stop
+    X = np.asarray(state[:, : N * d], dtype=np.float64).reshape(-1, N, d)
+    err = np.einsum("imn,bin->bim", binding.C, X[:, :, lay["x_s"]] - X[:, :, lay["x_id"]])
+    B = err.shape[0]
+    if kind == "own":
+        worst = np.abs(err).max(axis=(1, 2))[:, None, None] * np.ones((1, N, 1))
+        f = np.concatenate([err, worst], axis=-1) / ORACLE_SCALE
+    else:
+        ys, own = binding.navigator_outputs(state)
+        every = np.concatenate([err.reshape(B, N * m), (ys - own).reshape(B, N * m)], axis=-1)
+        f = np.concatenate([np.broadcast_to(every[:, None] / ORACLE_SCALE, (B, N, 2 * N * m)),
+                            np.broadcast_to(np.eye(N), (B, N, N))], axis=-1)  # fmt: skip
+    return np.clip(f, -CLIP_OBS, CLIP_OBS)
+
+
+def oracle_size(kind: str, N: int, m: int) -> int:
+    """Number of oracle features per agent (0 without an oracle)."""
+    return {"": 0, "own": m + 1, "full": 2 * N * m + N}[kind]
+
+
 class _Population(Policy):
     """P weight vectors acting on P K copies (point-major), one per copy group."""
 
@@ -125,10 +159,12 @@ class _Population(Policy):
     modes = ("threshold",)
 
     def __init__(self, mlp: MLP, theta: np.ndarray, mean, var, base, scale: float, mid: float,
-                 logs=()):  # fmt: skip
+                 logs=(), oracle: str = ""):  # fmt: skip
         self.mlp, self.theta = mlp, theta
         self.mean, self.var, self.logs = mean, var, list(logs)
         self.base, self.scale, self.mid = base, scale, mid
+        self.oracle = oracle
+        self.needs_state = bool(oracle)
 
     def bind(self, env):
         super().bind(env)
@@ -138,11 +174,13 @@ class _Population(Policy):
 
     def _act(self, obs, state):
         b = self.binding
-        B, N, D = obs.shape
+        B, N = obs.shape[:2]
         P = self.theta.shape[0]
         z = np.clip((log_features(obs, self.logs) - self.mean) / np.sqrt(self.var + 1e-8),
                     -CLIP_OBS, CLIP_OBS)  # fmt: skip
-        out = self.mlp(self.theta, z.reshape(P, (B // P) * N, D)).reshape(B, N)
+        if self.needs_state:
+            z = np.concatenate([z, oracle_features(b, state, self.oracle)], axis=-1)
+        out = self.mlp(self.theta, z.reshape(P, (B // P) * N, z.shape[-1])).reshape(B, N)
         base = self.base.thresholds(obs) if self.base is not None else np.full((B, N), self.mid)
         eps = base * np.exp(self.scale * np.tanh(out))
         return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
@@ -202,6 +240,8 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     if cfg.population % 2:
         raise ValueError("--population: an even number (antithetic pairs)")
+    if cfg.oracle not in ("", "own", "full"):
+        raise ValueError(f"--oracle: 'own' or 'full', got {cfg.oracle!r}")
     if cfg.fitness not in ("return", "episode-rank"):
         raise ValueError(f"--fitness: 'return' or 'episode-rank', got {cfg.fitness!r}")
     run = Path(cfg.run_dir)
@@ -212,7 +252,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     D = probe.obs_dim
     logs = log_columns(probe.layout)
     mid = math.sqrt(probe.cfg.eps_min * probe.cfg.eps_max)
-    mlp = MLP([D, *cfg.hidden, 1])
+    mlp = MLP([D + oracle_size(cfg.oracle, probe.N, probe.m), *cfg.hidden, 1])
     theta = mlp.init(rng)
     mean, var = _obs_stats(cfg, base)
     P, K = cfg.population, cfg.episodes
@@ -230,7 +270,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     def validate(th) -> float:
         """The mean validation return, or under ``episode-rank`` the mean relative gain over
         the starting policy per episode (every price weighs the same here too)."""
-        pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid, logs)
+        pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid, logs, cfg.oracle)
         ret = _returns(vcore, pop, vseeds)[0]
         if cfg.fitness == "return":
             return float(ret.mean())
@@ -251,7 +291,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         if seeds[-1] >= VALIDATION_SEED:
             raise ValueError("too many generations for the training seed range")
         pop = _Population(mlp, theta[None] + cfg.sigma * noise, mean, var, base, cfg.scale, mid,
-                          logs)  # fmt: skip
+                          logs, cfg.oracle)  # fmt: skip
         rets = _returns(core, pop, seeds)  # (P, K): the same episodes for all
         fit = _fitness(rets, cfg.fitness)
         ret = rets.mean(axis=1)
@@ -280,18 +320,43 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     total = time.perf_counter() - t0
     steps = cfg.generations * P * K * probe.cfg.max_cycles * probe.N
     _save(run, cfg, mlp, best[1], mean, var, D, logs)
+    if cfg.oracle:
+        _judge_oracle(run, cfg, _Population(mlp, best[1][None], mean, var, vbase, cfg.scale, mid,
+                                            logs, cfg.oracle), log)  # fmt: skip
     atomic_write_text(run / "log.json", json.dumps({
         "history": history, "best_generation": best[2], "best_validation": best[0],
         "seconds": total, "agent_steps": steps, "agent_steps_per_s": steps / total,
         "heldout_seed_untouched": EVAL_SEED}, indent=1))  # fmt: skip
     log(f"es: {steps:,d} agent-steps in {total:.0f} s ({steps / total:,.0f} agent-steps/s); "
-        f"best validation {score} {best[0]:.4f} (generation {best[2]}); {run / 'policy.pt'}")
+        f"best validation {score} {best[0]:.4f} (generation {best[2]}); "
+        f"{run / ('oracle.npz' if cfg.oracle else 'policy.pt')}")
     return run
+
+
+def _judge_oracle(run: Path, cfg: ESConfig, pop: _Population, log) -> None:
+    """An oracle run's policy against the tuned envelope on the held-out episodes (it cannot be
+    saved as a loadable policy: no env observes its inputs), into ``oracle_eval.json``."""
+    from train.evaluate import EVAL_SEED, compare_with_front
+
+    pop.name = "es-oracle"
+    res, _ = compare_with_front([pop], cfg.eval_episodes, EVAL_SEED, threads=cfg.threads,
+                                **cfg.env())  # fmt: skip
+    r = res[pop.name]
+    out = {k: r[k] for k in ("broadcast_rate", "nav_ideal_error_mean", "return_mean")}
+    out["envelope_difference"] = r["envelope_difference"]
+    atomic_write_text(run / "oracle_eval.json", json.dumps(out, indent=1, default=float))
+    log(f"es: oracle policy on {cfg.eval_episodes} held-out episodes: "
+        f"{json.dumps(out, default=float)}")
 
 
 def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: int,
           logs) -> None:  # fmt: skip
-    """The weights as an ``agents.torch_policy`` file (the same network in torch)."""
+    """The weights as an ``agents.torch_policy`` file (the same network in torch); an oracle
+    run's weights go to ``oracle.npz`` instead."""
+    atomic_write_text(run / "config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
+    if cfg.oracle:
+        np.savez(run / "oracle.npz", theta=theta, mean=mean, var=var)
+        return
     import io
 
     import torch
@@ -316,7 +381,6 @@ def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: i
     buf = io.BytesIO()
     torch.save(ckpt, buf)
     atomic_write(run / "policy.pt", lambda fh: fh.write(buf.getvalue()))
-    atomic_write_text(run / "config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
 
 
 _HELP = {
@@ -332,6 +396,10 @@ _HELP = {
     "fitness": "what a perturbation is ranked by: 'return' (the mean episode return) or "
                "'episode-rank' (its mean rank over the episodes: every episode weighs the same, "
                "for a price-conditioned policy trained with comm_cost=(lo, hi))",
+    "oracle": "diagnostic, not a deployable policy: the MLP also reads, from the global state, "
+              "'own': the agent's signed nav-ideal error and the network's largest one; 'full': "
+              "every agent's error and gap (is the information an agent lacks what limits "
+              "it?); judged on held-out episodes at the end, into oracle_eval.json",
     "seed": "seed of the weights and perturbations",
     "scenario": "scenario name",
     "comm_cost": "price of a broadcast (env default)",
@@ -351,6 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
         kw = {"default": default, "help": f"{_HELP[f.name]} ({default})"}
         if f.name == "hidden":
             ap.add_argument(flag, type=int, nargs="+", **kw)
+        elif f.name == "oracle":
+            ap.add_argument(flag, choices=("", "own", "full"), default="", help=_HELP[f.name])
         elif f.name == "env_kwargs":
             ap.add_argument(flag, type=json.loads, metavar="JSON", **kw)
         else:
@@ -361,6 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> Path:
+    """The command line: run the search; returns the run folder."""
     return train(ESConfig(**vars(build_parser().parse_args(argv))))
 
 

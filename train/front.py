@@ -81,6 +81,7 @@ def regenerate_command(env_kwargs: dict, path=None) -> str:
 
 
 def default_front_path(env_kwargs: dict) -> Path:
+    """The shipped front file of ``env_kwargs``: ``FRONT_DIR/<scenario>[_channel].json``."""
     scenario = env_kwargs.get("scenario", "paper")
     name = scenario if isinstance(scenario, str) and not env_kwargs.get("scenario_kwargs") else (
         "custom")
@@ -107,6 +108,10 @@ def load_front(path, env_kwargs: dict) -> dict:
     want = env_key(env_kwargs)
     have = data.get("key", {})
     diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+    if "eps_min" in diff and want["eps_min"] < have["eps_min"] <= threshold_floor(data):
+        # Every point acts alike under the lower floor: native points do not read it, and no
+        # threshold-mode point's threshold goes below the file's eps_min, so none was clipped.
+        diff.remove("eps_min")
     if diff:
         detail = "; ".join(f"{k}: file {have.get(k)!r}, now {want.get(k)!r}" for k in diff[:4])
         raise StaleFrontError(
@@ -114,6 +119,22 @@ def load_front(path, env_kwargs: dict) -> dict:
             f"regenerate it with: {cmd}"
         )
     return data
+
+
+def threshold_floor(data: dict) -> float:
+    """The lowest threshold any threshold-mode point of the front file can hold: the smallest
+    level (``event``'s thresholds, the first parameter of the other families) over its
+    families and curves (inf without such a point)."""
+    def level(name: str) -> float:
+        family, _, rest = name.removesuffix("@threshold").partition(":")
+        groups = [[float(v) for v in g.split(",")] for g in rest.split("/")]
+        return min(min(g) if family == "event" else g[0] for g in groups)
+
+    names = [p["policy"] for pts in data["curves"].values() for p in pts]
+    names += [f"{key.split('@')[0]}:" + "/".join(",".join(map(str, row)) for row in p["params"])
+              + "@threshold" for key, pts in data["families"].items() if "@threshold" in key
+              for p in pts]  # fmt: skip
+    return min((level(n) for n in names if n.endswith("@threshold")), default=math.inf)
 
 
 def front_policies(data: dict) -> dict[str, list[str]]:
