@@ -56,7 +56,8 @@ def test_compare_pairs_each_price_with_the_front(tmp_path):
     out = conditioned.compare("event:0.1", {1.0: {"price": 0.3, "train_rate": 1.0},
                                             2.0: {"price": 2.0, "train_rate": 2.0}},
                               episodes=6, env_kwargs={**kw, "observe_comm_cost": True},
-                              front=path)  # fmt: skip
+                              front=path, plot=tmp_path / "front.png")  # fmt: skip
+    assert (tmp_path / "front.png").read_bytes()[:4] == b"\x89PNG"
     assert [r["price"] for r in out["rows"]] == [0.3, 2.0]
     for r in out["rows"]:
         assert r["envelope_difference"]["mean"] == pytest.approx(0.0, abs=1e-12)

@@ -93,8 +93,9 @@ def price_returns(result: dict, price: float, base_price: float, N: int) -> np.n
 
 
 def compare(policy: str, prices: dict, *, episodes: int = 200, threads: int = 1,
-            env_kwargs=None, front=None, tolerance: float = 0.15) -> dict:
-    """The held-out comparison at each calibrated price (module docstring)."""
+            env_kwargs=None, front=None, tolerance: float = 0.15, plot=None) -> dict:
+    """The held-out comparison at each calibrated price (module docstring); ``plot``: a PNG
+    path for the Pareto plot of the front's curves with the policy's points at those prices."""
     from navenv.env_core import NCSCore
     from train.evaluate import LEARNED_FAMILIES
     from train.front import default_front_path, front_policies, load_front
@@ -132,6 +133,12 @@ def compare(policy: str, prices: dict, *, episodes: int = 200, threads: int = 1,
                                               float(analytic[best].mean()),
                                               "difference": ret_d, "ci95": ret_ci},
                      "rate_in_band": in_band, "met": bool(met)})  # fmt: skip
+    if plot:
+        from train.evaluate import pareto_plot
+
+        mine = sorted((r["rate"], r["error"]) for r in rows)
+        pareto_plot(fr, plot, env, extra=[(f"{policy} at the chosen prices",
+                                           [a for a, _ in mine], [e for _, e in mine])])
     return {"policy": policy, "episodes": episodes, "tolerance": tolerance, "rows": rows,
             "met": all(r["met"] for r in rows)}
 
@@ -168,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--threads", type=int, default=1, help="integrator threads (1)")
     ap.add_argument("--front", help="front file (the shipped one for the configuration)")
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    ap.add_argument("--plot", metavar="PATH", help="write the Pareto plot (PNG): the front's "
+                    "curves and the policy at each chosen price")
     add_env_arguments(ap)
     return ap
 
@@ -183,7 +192,8 @@ def main(argv=None) -> dict:
                        episodes=args.calibration_episodes, threads=args.threads,
                        env_kwargs=kw)  # fmt: skip
     out = compare(args.policy, prices, episodes=args.episodes, threads=args.threads,
-                  env_kwargs=kw, front=args.front, tolerance=args.tolerance)  # fmt: skip
+                  env_kwargs=kw, front=args.front, tolerance=args.tolerance,
+                  plot=args.plot)  # fmt: skip
     print(format_rows(out))
     print("target met at every price" if out["met"] else "target not met at every price")
     if args.json:
