@@ -73,3 +73,19 @@ def test_a_warm_cache_says_nothing(tmp_path, monkeypatch):
         _fake_index(source, source.stat().st_mtime + 1.0)
     out = _python("import navenv; navenv.log_to_stderr()", tmp_path)
     assert out.returncode == 0 and out.stderr == "", out.stderr
+
+
+def test_every_command_of_train_attaches_the_notice():
+    """A command run as ``python -m train.X`` shows the one-off compile notice: its
+    ``__main__`` block (or the ``main`` it calls) attaches the library's log handler."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "train"
+    silent = []
+    for path in sorted(root.rglob("*.py")):
+        text = path.read_text()
+        runs = re.search(r'^if __name__ == "__main__":', text, flags=re.M)
+        if runs and "log_to_stderr()" not in text:
+            silent.append(str(path.relative_to(root.parent)))
+    assert not silent, f"commands that would compile in silence: {silent}"
