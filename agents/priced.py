@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from agents.base import Policy, PolicyModeError
+from agents.baselines import TriggerPolicy
 from navenv.errors import InvalidArgumentError
 
 __all__ = ["PricedRule", "parse_priced"]
@@ -50,7 +51,7 @@ class PricedRule(Policy):
                 f"priced: prices must be positive and increasing, got {prices}"
             )
         for r in rules:
-            if "threshold" not in r.modes or not hasattr(r, "thresholds"):
+            if not isinstance(r, TriggerPolicy) or "threshold" not in r.modes:
                 raise InvalidArgumentError(
                     f"priced: {r.name!r} has no threshold-mode rule; use event, decaying, state "
                     "or combined"
@@ -86,9 +87,13 @@ class PricedRule(Policy):
 
     def thresholds(self, obs: np.ndarray) -> np.ndarray:
         """The interpolated threshold (B, N) at the decision instant, before clipping."""
-        price = self.binding.field(obs, "comm_cost")[..., 0]  # (B, N)
+        b = self.binding
+        price = b.field(obs, "comm_cost")[..., 0]  # (B, N)
         k, w = self.weights(price)
-        logs = np.log(np.maximum(np.stack([r.thresholds(obs) for r in self.rules]), 1e-300))
+        # The signals once for every anchor (TriggerPolicy.thresholds would read them per rule).
+        t, lap = b.time(obs), b.lap_hat_inf(obs)
+        eps = np.stack([r.trigger.threshold(t, lap, N=b.N) for r in self.rules])
+        logs = np.log(np.maximum(eps, 1e-300))
         lo = np.take_along_axis(logs, k[None], axis=0)[0]
         hi = np.take_along_axis(logs, np.minimum(k + 1, len(self.rules) - 1)[None], axis=0)[0]
         return np.exp((1.0 - w) * lo + w * hi)
