@@ -133,14 +133,21 @@ class Binding:
         return np.abs(lap).max(axis=-1)
 
     # -- signals read from the global state ---------------------------------------------------
+    def outputs(self, state: np.ndarray, *blocks: str) -> list[np.ndarray]:
+        """``C x`` (B, N, m) of every agent for each state block of ``blocks`` (``"x_id"``:
+        the ideal model, ``"x_s"``: the navigator, ``"x"``: the real plant) from the global
+        state (B, state_dim)."""
+        N = self.N
+        d = self.state_block["size"].stop
+        X = np.asarray(state[:, : N * d], dtype=np.float64).reshape(-1, N, d)
+        return [np.einsum("imn,bin->bim", self.C, X[:, :, self.state_block[k]]) for k in blocks]
+
     def navigator_outputs(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(y_s, yhat)`` (B, N, m) of every agent from the global state (B, state_dim)."""
         N, m = self.N, self.m
         d = self.state_block["size"].stop
-        X = np.asarray(state[:, : N * d], dtype=np.float64).reshape(-1, N, d)
-        ys = np.einsum("imn,bin->bim", self.C, X[:, :, self.state_block["x_s"]])
         own = np.asarray(state[:, N * d : N * d + N * m], dtype=np.float64).reshape(-1, N, m)
-        return ys, own
+        return self.outputs(state, "x_s")[0], own
 
 
 class Policy:

@@ -131,16 +131,14 @@ def oracle_features(binding, state: np.ndarray, kind: str = "own") -> np.ndarray
     error ``y_s - y_id`` and the network's largest ``||y_s - y_id||_inf`` (what the error
     metric takes); ``"full"`` (B, N, 2 N m + N), every agent's signed error and gap
     ``y_s - yhat`` and the agent's index one-hot (the whole network's information)."""
-    N, m, lay = binding.N, binding.m, binding.state_block
-    d = lay["size"].stop
-    X = np.asarray(state[:, : N * d], dtype=np.float64).reshape(-1, N, d)
-    err = np.einsum("imn,bin->bim", binding.C, X[:, :, lay["x_s"]] - X[:, :, lay["x_id"]])
+    N, m = binding.N, binding.m
+    ys, own = binding.navigator_outputs(state)
+    err = ys - binding.outputs(state, "x_id")[0]
     B = err.shape[0]
     if kind == "own":
         worst = np.abs(err).max(axis=(1, 2))[:, None, None] * np.ones((1, N, 1))
         f = np.concatenate([err, worst], axis=-1) / ORACLE_SCALE
     else:
-        ys, own = binding.navigator_outputs(state)
         every = np.concatenate([err.reshape(B, N * m), (ys - own).reshape(B, N * m)], axis=-1)
         f = np.concatenate([np.broadcast_to(every[:, None] / ORACLE_SCALE, (B, N, 2 * N * m)),
                             np.broadcast_to(np.eye(N), (B, N, N))], axis=-1)  # fmt: skip

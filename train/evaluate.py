@@ -127,14 +127,8 @@ def _split_mode(spec: str) -> tuple[str, str | None]:
 
 def _decision_errors(binding: Binding, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``max_i ||y_s - y_id||_inf`` and ``max_i ||y - y_s||_inf`` (B,) from the global state."""
-    N = binding.N
-    lay = binding.state_block
-    d = lay["size"].stop
-    X = np.asarray(state[:, : N * d], dtype=np.float64).reshape(-1, N, d)
-    y = {k: np.einsum("imn,bin->bim", binding.C, X[:, :, lay[k]]) for k in ("x_id", "x_s", "x")}
-    nav = np.abs(y["x_s"] - y["x_id"]).max(axis=(1, 2))
-    real = np.abs(y["x"] - y["x_s"]).max(axis=(1, 2))
-    return nav, real
+    y_id, y_s, y = binding.outputs(state, "x_id", "x_s", "x")
+    return np.abs(y_s - y_id).max(axis=(1, 2)), np.abs(y - y_s).max(axis=(1, 2))
 
 
 def run_episodes(policy: Policy, core: NCSCore, seed: int, *, transient: float = TRANSIENT,
