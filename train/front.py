@@ -125,16 +125,17 @@ def threshold_floor(data: dict) -> float:
     """The lowest threshold any threshold-mode point of the front file can hold: the smallest
     level (``event``'s thresholds, the first parameter of the other families) over its
     families and curves (inf without such a point)."""
-    def level(name: str) -> float:
+    def level(name: str) -> float:  # a curve's point, by name: "decaying:C0,C1,A/...@threshold"
         family, _, rest = name.removesuffix("@threshold").partition(":")
         groups = [[float(v) for v in g.split(",")] for g in rest.split("/")]
         return min(min(g) if family == "event" else g[0] for g in groups)
 
-    names = [p["policy"] for pts in data["curves"].values() for p in pts]
-    names += [f"{key.split('@')[0]}:" + "/".join(",".join(map(str, row)) for row in p["params"])
-              + "@threshold" for key, pts in data["families"].items() if "@threshold" in key
-              for p in pts]  # fmt: skip
-    return min((level(n) for n in names if n.endswith("@threshold")), default=math.inf)
+    levels = [level(p["policy"]) for pts in data["curves"].values() for p in pts
+              if p["policy"].endswith("@threshold")]  # fmt: skip
+    # A family's point holds (N, k) parameters; every family's level is its first column.
+    levels += [float(np.min(np.asarray(p["params"])[:, 0])) for key, pts in
+               data["families"].items() if "@threshold" in key for p in pts]  # fmt: skip
+    return min(levels, default=math.inf)
 
 
 def front_policies(data: dict) -> dict[str, list[str]]:
