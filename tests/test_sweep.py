@@ -40,6 +40,17 @@ TINY = [
 EXAMPLE = ["--seeds", "0", "1", "--comm-cost", "0.25", "0.5", *TINY]
 
 
+def main_with_own_ray(args: list[str]) -> dict:
+    """``train.sweep.main(args)`` with the local Ray it starts itself, never left running."""
+    import ray
+
+    try:
+        return S.main(args)
+    finally:
+        if ray.is_initialized():  # pragma: no cover - sweep() shuts down what it started
+            ray.shutdown()
+
+
 @pytest.fixture(scope="module")
 def ray_local():
     """One local Ray with 2 CPUs for the module (started only by the tests that run trials)."""

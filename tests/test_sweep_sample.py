@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("ray.tune")
 
-from test_sweep import TINY
+from test_sweep import TINY, main_with_own_ray
 from train import sweep as S
 
 
@@ -63,16 +63,10 @@ def test_cli_needs_both_sample_flags(tmp_path, capsys):
 
 
 def test_sampled_sweep_runs_and_resumes(tmp_path):
-    import ray
-
     out = tmp_path / "out"
     args = ["--sample", "learning_rate=loguniform:1e-4:1e-3", "--num-samples", "2", *TINY,
             "--out", str(out), "--num-cpus", "2"]  # fmt: skip
-    try:
-        result = S.main(args)
-    finally:
-        if ray.is_initialized():  # pragma: no cover - sweep() shuts down what it started
-            ray.shutdown()
+    result = main_with_own_ray(args)
     rows = result["trials"]
     assert len(rows) == 2 and result["failed"] == [] and result["missing"] == []
     assert len({r["grid"]["learning_rate"] for r in rows}) == 2
@@ -84,18 +78,12 @@ def test_sampled_sweep_runs_and_resumes(tmp_path):
 
 def test_sweep_trial_with_the_projects_own_ppo(tmp_path):
     """``--trainer mappo``: train.mappo with the shared PPOConfig fields, one row."""
-    import ray
-
     out = tmp_path / "out"
     args = ["--trainer", "mappo", "--seeds", "0", "--timesteps", "1024", "--episodes", "2",
             "--grid", "num_envs=4", "--grid", "n_steps=32", "--grid", "batch_size=128",
             "--grid", "n_epochs=1", "--grid", "net_arch=8", "--grid", "gamma=0.9",
             "--out", str(out), "--num-cpus", "2", "--verbose", "0"]  # fmt: skip
-    try:
-        result = S.main(args)
-    finally:
-        if ray.is_initialized():  # pragma: no cover
-            ray.shutdown()
+    result = main_with_own_ray(args)
     (row,) = result["trials"]
     assert row["trainer"] == "mappo" and row["policy"].startswith("mappo:")
     assert row["broadcast_rate"] > 0 and row["envelope_difference"]["mean"] is not None

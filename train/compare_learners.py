@@ -32,12 +32,11 @@ import time
 from pathlib import Path
 
 from navenv.errors import InvalidArgumentError
+from train.evaluate import SELECT_SEED
 from train.files import atomic_write_text, json_default
 
 __all__ = ["LEARNERS", "SELECT_SEED", "compare", "main"]
 
-#: First seed of the selection episodes (training seeds, below the held-out 10**6).
-SELECT_SEED = 700_000
 LEARNERS = ("mappo", "ippo", "ppo")
 
 

@@ -80,6 +80,9 @@ __all__ = [
 #: First evaluation seed; training seeds stay below ``TRAIN_SEED_LIMIT`` (held-out episodes).
 EVAL_SEED = 10**6
 TRAIN_SEED_LIMIT = EVAL_SEED
+#: First seed of the *selection* episodes: training episodes on which a choice among trained
+#: policies is made (a learning rate, a searcher's score), so the held-out ones stay unseen.
+SELECT_SEED = 700_000
 #: Policy families that are learned (drawn as stars, never part of an analytic envelope): the
 #: prefixes of ``agents.spec.POLICY_LOADERS`` (the same dict, so registered loaders count).
 LEARNED_FAMILIES = POLICY_LOADERS

@@ -23,9 +23,20 @@ domains ``uniform``, ``loguniform``, ``randint``, ``lograndint``, over a numeric
 with ``--num-samples N`` draws N points with a generator seeded by ``--sample-seed``, crossed
 with the grid, the prices and the seeds. The points are drawn up front, not by a searcher that
 watches results, so a sweep is the same on any cluster, in any order and after a resume.
-Tune's adaptive searchers (Optuna, HyperOpt, BayesOpt) are not wired in: their suggestions
-depend on which trials finished first, so a parallel sweep would not be reproducible, and a
-resume would need the searcher's state.
+
+**Adaptive search.** ``--search optuna`` hands the ``--sample`` space to Tune's
+``OptunaSearch`` (TPE, seeded by ``--sample-seed``; ``SEARCHERS`` maps a name to a searcher
+factory) for ``--num-samples`` points in rounds of ``--search-batch``. Each point's trials (its
+``--seeds``) run as Tune trials; each is scored by its mean return on ``--select-episodes``
+*training* episodes (seeds from ``train.evaluate.SELECT_SEED``), and the searcher is told a
+point's score (the mean over its seeds) before the next round. It never sees the held-out
+episodes, so the best point's held-out row (``results.json``'s ``search.best.heldout``) is an
+honest estimate. A Tune searcher driven by the scheduler (``Tuner(search_alg=...)``) would
+suggest from whichever trials finished first; the rounds make the suggestions depend only on the
+earlier rounds' scores, so a search is the same at any parallelism, and ``--resume`` rebuilds
+the searcher and replays the finished rounds from their rows (no searcher state to save). A
+search is over one configuration: one value per ``--grid`` field and one price (returns at two
+prices are not comparable).
 
 **The reference.** Before the trials, once per environment configuration (the front file's key:
 the network and everything but the reward weights, ``train.front.env_key``) and not once per
@@ -124,6 +135,9 @@ DEFINING = (
     "sample",
     "num_samples",
     "sample_seed",
+    "search",
+    "search_batch",
+    "select_episodes",
     "env_kwargs",
     "seeds",
     "comm_cost",
@@ -338,13 +352,16 @@ def _digest(obj) -> str:
 def _short(v) -> str:
     if isinstance(v, list):
         return "x".join(map(str, v))
+    if isinstance(v, float):
+        return f"{v:.6g}"  # a drawn or suggested value: its label, not its digits
     return str(v)
 
 
-def trial_specs(spec: dict) -> list[dict]:
+def trial_specs(spec: dict, points: list[dict] | None = None, first: int = 0) -> list[dict]:
     """The trials of a sweep definition (see :func:`sweep`), in order: grid point, price, seed.
     Each is ``{"key", "group", "label", "trainer", "grid", "ppo", "episodes", ...}``, its
-    PPOConfig values checked."""
+    PPOConfig values checked. A search (``spec["search"]``) has no trials of its own: they are
+    those of the searcher's ``points``, numbered from ``first``."""
     from train.ppo_config import PPOConfig
 
     if spec["trainer"] not in TRAINERS:
@@ -355,10 +372,18 @@ def trial_specs(spec: dict) -> list[dict]:
     clash = sorted(set(grid) & set(sample))
     if clash:
         raise InvalidArgumentError(f"--grid and --sample both set {clash}")
-    draws = sampled_points(sample, spec.get("num_samples", 0), spec.get("sample_seed", 0))
+    searching = bool(spec.get("search"))
+    if searching:
+        check_search(spec)
+        draws = list(points or ())
+    else:
+        draws = sampled_points(sample, spec.get("num_samples", 0), spec.get("sample_seed", 0))
+    select = int(spec.get("select_episodes") or 0)
     prices = spec["comm_cost"] if spec["comm_cost"] else [None]
     out = []
-    for combo, drawn in itertools.product(itertools.product(*grid.values()), draws):
+    for combo, (index, drawn) in itertools.product(
+        itertools.product(*grid.values()), enumerate(draws, start=first)
+    ):
         point = {**dict(zip(grid, combo, strict=True)), **drawn}
         for price in prices:
             for seed in spec["seeds"]:
@@ -378,12 +403,16 @@ def trial_specs(spec: dict) -> list[dict]:
                     "target_episodes": spec["target_episodes"],
                     "format": FORMAT,
                 }
+                if select:  # absent otherwise: the keys of earlier sweeps stay
+                    defining["select_episodes"] = select
+                if searching:  # a searcher may suggest a point twice: each is its own trial
+                    defining["search_point"] = index
                 group = {**defining, "ppo": {k: v for k, v in ppo.items() if k != "seed"}}
                 varying = {k: v for k, v in point.items() if k in sample or len(grid[k]) > 1}
                 shown = {**varying, **({"comm_cost": price} if price is not None else {})}
                 label = ",".join(f"{k}={_short(v)}" for k, v in shown.items())
                 if sample:
-                    label = f"sample={draws.index(drawn)}," + label
+                    label = f"{'point' if searching else 'sample'}={index}," + label
                 label = f"{label},seed={seed}" if label else f"seed={seed}"
                 trial = {
                     "key": _digest(defining),
@@ -396,6 +425,8 @@ def trial_specs(spec: dict) -> list[dict]:
                     "ppo": ppo,
                     "episodes": spec["episodes"],
                     "target_episodes": spec["target_episodes"],
+                    "select_episodes": select,
+                    "point": index,
                 }
                 try:
                     cfg = PPOConfig(**ppo).validate()
@@ -607,7 +638,7 @@ _TRAIN = {"sb3": _train_sb3, "rllib": _train_rllib, "mappo": _train_mappo}
 def run_trial(trial: dict, reference: dict | None, run_dir) -> dict:
     """Train ``trial`` in ``run_dir``, evaluate it on its held-out episodes and compare it with
     ``reference`` (:func:`compute_reference`); returns the row (JSON-ready)."""
-    from train.evaluate import EVAL_SEED, _jsonable, evaluate
+    from train.evaluate import EVAL_SEED, SELECT_SEED, _jsonable, evaluate
 
     t0 = time.perf_counter()
     learned, trained = _TRAIN[trial["trainer"]](trial, Path(run_dir))
@@ -631,6 +662,13 @@ def run_trial(trial: dict, reference: dict | None, run_dir) -> dict:
     for k in METRICS:
         row[k], row[k + "_ci95"] = res[k], res[k + "_ci95"]
     row["diverged_fraction"] = res["diverged_fraction"]
+    if trial.get("select_episodes"):
+        # The score a searcher sees: training episodes, never the held-out ones above.
+        sel = evaluate([learned], trial["select_episodes"], SELECT_SEED, threads=1, **kw)[learned]
+        row["select_episodes"] = trial["select_episodes"]
+        row["select_return"] = sel["return_mean"]
+        row["select_rate"] = sel["broadcast_rate"]
+        row["select_error"] = sel["nav_ideal_error_mean"]
     row["reference"] = trial["reference"]
     if reference is not None and reference["available"]:
         row["envelope_difference"] = reference["envelope"].paired_difference(res)
@@ -743,6 +781,7 @@ def _trainable(config: dict, trials=None, references=None, out=None, hooks=None,
             "broadcast_rate": row["broadcast_rate"],
             "nav_ideal_error_mean": row["nav_ideal_error_mean"],
             "return_mean": row["return_mean"],
+            "select_return": row.get("select_return", math.nan),
             "envelope_difference": d.get("mean") if d.get("mean") is not None else math.nan,
         }
     )
@@ -772,6 +811,10 @@ def aggregate(rows: list[dict]) -> list[dict]:
         }
         for k in ("broadcast_rate", "nav_ideal_error_mean", "return_mean", "diverged_fraction"):
             agg[k], agg[k + "_ci95"] = mean_ci([r[k] for r in rs])
+        if all("select_return" in r for r in rs):
+            agg["select_return"], agg["select_return_ci95"] = mean_ci(
+                [r["select_return"] for r in rs]
+            )
         diffs = [r["envelope_difference"] for r in rs if r.get("envelope_difference")]
         diffs = [d for d in diffs if d.get("mean") is not None]
         if diffs:
@@ -917,14 +960,20 @@ def pareto_plot(rows: list[dict], agg: list[dict], refs: dict, path: Path) -> bo
     return True
 
 
-def write_results(out: Path, spec: dict, trials: list[dict], refs: dict, failed: list) -> dict:
+def write_results(out: Path, spec: dict, trials: list[dict], refs: dict, failed: list,
+                  search: dict | None = None) -> dict:  # fmt: skip
     """``results.json``, ``results.csv``, ``aggregate.csv`` and ``pareto.png`` from the rows in
-    ``out/trials`` (in the trials' order)."""
+    ``out/trials`` (in the trials' order); a search's summary (:func:`search_rounds`) with its
+    best point's held-out aggregate."""
     rows = [r for r in (_read_row(out, t["key"]) for t in trials) if r is not None]
     agg = aggregate(rows)
     missing = [t["label"] for t in trials if _read_row(out, t["key"]) is None]
+    if search is not None and search.get("best"):
+        best = search["best"]
+        best["heldout"] = next(a for a in agg if a["group"] == best["group"])
     result = {
         "format": FORMAT,
+        **({"search": search} if search is not None else {}),
         "sweep": {k: spec[k] for k in DEFINING},
         "trials": rows,
         "aggregate": agg,
@@ -961,6 +1010,103 @@ def format_aggregate(agg: list[dict]) -> str:
     return "\n".join(lines)
 
 
+# -- adaptive search ----------------------------------------------------------------------------
+def _optuna_searcher(space: dict, seed: int, total: int):
+    """Tune's ``OptunaSearch`` with a seeded TPE sampler whose random start is the first third
+    of the points (2 to 10; Optuna's default of 10 would leave a search of 30 expensive trials
+    random for a third of it, and one of 10 random throughout)."""
+    import optuna
+    from ray.tune.search.optuna import OptunaSearch
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(10, max(2, total // 3)))
+    return OptunaSearch(space=OptunaSearch.convert_search_space(space), metric=SEARCH_METRIC,
+                        mode="max", sampler=sampler)  # fmt: skip
+
+
+#: ``--search`` names: a factory ``(Tune search space, seed, number of points) -> Tune
+#: Searcher`` each, its sampler seeded so that the same scores give the same suggestions.
+SEARCHERS = {"optuna": _optuna_searcher}
+#: ``--select-episodes`` when ``--search`` is given without it.
+SEARCH_SELECT_EPISODES = 20
+#: What a searcher maximises: the mean over the point's seeds of the return on
+#: ``select_episodes`` training episodes (from ``train.evaluate.SELECT_SEED``).
+SEARCH_METRIC = "select_return"
+
+
+def check_search(spec: dict) -> None:
+    """Refuse a search definition that cannot score its points (:class:`InvalidArgumentError`
+    naming the flag and the fix)."""
+    name = spec.get("search")
+    if name not in SEARCHERS:
+        raise InvalidArgumentError(f"--search: expected one of {sorted(SEARCHERS)}, got {name!r}")
+    if not spec.get("sample") or int(spec.get("num_samples") or 0) < 1:
+        raise InvalidArgumentError(
+            "--search: give the space with --sample FIELD=DIST:LO:HI and the number of points "
+            "with --num-samples N"
+        )
+    if int(spec.get("search_batch") or 0) < 1:
+        raise InvalidArgumentError("--search-batch: expected 1 or more points per round")
+    if int(spec.get("select_episodes") or 0) < 1:
+        raise InvalidArgumentError(
+            "--search scores each point on training episodes: give --select-episodes K (K >= 1)"
+        )
+    several = [k for k, v in spec["grid"].items() if len(v) > 1]
+    if several or len(spec.get("comm_cost") or ()) > 1:
+        what = several + (["--comm-cost"] if len(spec.get("comm_cost") or ()) > 1 else [])
+        raise InvalidArgumentError(
+            f"--search compares returns of one configuration: {what} take several values, whose "
+            "returns are not comparable; give one value each (one search per price)"
+        )
+
+
+def _search_space(sample: dict) -> dict:
+    from ray import tune
+
+    return {f: getattr(tune, dist)(lo, hi) for f, (dist, lo, hi) in sample.items()}
+
+
+def search_rounds(spec: dict, out: Path, run, log) -> tuple[list[dict], dict]:
+    """An adaptive search: rounds of ``search_batch`` points suggested by Tune's searcher
+    ``spec["search"]``, each point's trials (its seeds) run by ``run(trials)``, their scores
+    told to the searcher before the next round. Returns the trials and the search's summary.
+
+    A round's suggestions depend only on the scores of the rounds before it, never on which
+    trial finished first, so a search is the same at any parallelism; a resume replays the
+    finished rounds from their rows (the searcher is rebuilt, not restored) and goes on as the
+    uninterrupted search would. It stops at a round with a trial that has no row: the next
+    suggestions would need its score (``--resume`` retries it)."""
+    total, batch = int(spec["num_samples"]), int(spec["search_batch"])
+    searcher = SEARCHERS[spec["search"]](_search_space(spec["sample"]), int(spec["sample_seed"]),
+                                         total)  # fmt: skip
+    casts = {f: int if d.endswith("randint") else float for f, (d, _, _) in spec["sample"].items()}
+    trials: list[dict] = []
+    points: list[dict] = []
+    while len(points) < total:
+        first = len(points)
+        ids = [f"point-{k}" for k in range(first, min(first + batch, total))]
+        suggested = [{f: casts[f](c[f]) for f in casts} for c in map(searcher.suggest, ids)]
+        round_trials = trial_specs(spec, suggested, first)
+        trials += round_trials
+        log(f"train.sweep: round {first // batch + 1}, points {first}-{first + len(ids) - 1}")
+        run(round_trials)
+        rows = [_read_row(out, t["key"]) for t in round_trials]
+        if any(r is None for r in rows):
+            log("train.sweep: the search stops here: a trial of this round has no row")
+            points += [{"point": first + k, "config": c} for k, c in enumerate(suggested)]
+            break
+        point_of = {t["key"]: t["point"] for t in round_trials}
+        for k, (tid, config) in enumerate(zip(ids, suggested, strict=True)):
+            (agg,) = aggregate([r for r in rows if point_of[r["key"]] == first + k])
+            searcher.on_trial_complete(tid, {SEARCH_METRIC: agg[SEARCH_METRIC]})
+            points.append({"point": first + k, "config": config, "group": agg["group"],
+                           SEARCH_METRIC: agg[SEARCH_METRIC]})  # fmt: skip
+    scored = [p for p in points if SEARCH_METRIC in p]
+    best = max(scored, key=lambda p: p[SEARCH_METRIC]) if scored else None
+    return trials, {"searcher": spec["search"], "metric": SEARCH_METRIC, "points": points,
+                    "complete": len(scored) == total, "best": best}  # fmt: skip
+
+
 # -- the sweep ----------------------------------------------------------------------------------
 def sweep(
     spec: dict,
@@ -976,15 +1122,13 @@ def sweep(
 ) -> dict:
     """Run the trials of ``spec`` (the keys of ``DEFINING``) that have no row in ``out`` yet,
     as Ray Tune trials; returns ``results.json``'s content (see the module docstring)."""
-    from ray import tune
-
-    from navenv.plugins import loaded_plugins
     from train.ray_map import connect
 
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     out = Path(out).resolve()
     spec = json.loads(json.dumps({k: spec.get(k, _DEFAULTS[k]) for k in DEFINING}))
-    trials = trial_specs(spec)
+    searching = bool(spec["search"])
+    trials = [] if searching else trial_specs(spec)
     out.mkdir(parents=True, exist_ok=True)
     saved = out / "sweep.json"
     if saved.exists():
@@ -998,68 +1142,97 @@ def sweep(
     atomic_write_text(
         saved, json.dumps({"format": FORMAT, **{k: spec[k] for k in DEFINING}}, indent=1)
     )
-    todo = [t for t in trials if _read_row(out, t["key"]) is None]
-    log(
-        f"train.sweep: {len(trials)} trials, {len(trials) - len(todo)} already done, "
-        f"{len(todo)} to run; results in {out}"
-    )
-    started = False
+    if searching:
+        log(f"train.sweep: searching {sorted(spec['sample'])} with {spec['search']}, "
+            f"{spec['num_samples']} points in rounds of {spec['search_batch']}; results in {out}")
+    else:
+        todo = [t for t in trials if _read_row(out, t["key"]) is None]
+        log(
+            f"train.sweep: {len(trials)} trials, {len(trials) - len(todo)} already done, "
+            f"{len(todo)} to run; results in {out}"
+        )
+    ray_started: list[bool] = []
     failed: list[dict] = []
     refs: dict = {}
-    try:
-        cached = all((out / "references" / f"{t['reference']}.pkl").exists() for t in trials)
-        if todo or not cached:  # a finished sweep with its references needs no Ray
-            started = connect(address, num_cpus)
-        refs = _references(trials, out, cpus_per_trial, log)
+    search: dict | None = None
+
+    def run(batch: list[dict]) -> None:
+        """The trials of ``batch`` without a row, as Tune trials (Ray started on first need)."""
+        todo = [t for t in batch if _read_row(out, t["key"]) is None]
+        cached = all((out / "references" / f"{t['reference']}.pkl").exists() for t in batch)
+        if (todo or not cached) and not ray_started:  # a finished sweep needs no Ray
+            ray_started.append(connect(address, num_cpus))
+        refs.update(_references(batch, out, cpus_per_trial, log))
         if todo:
-            hooks = {k: os.environ.get(v) for k, v in _HOOKS.items()}
-            # The trials' definitions travel in the object store; Tune's config is the key.
-            trainable = tune.with_resources(
-                tune.with_parameters(
-                    _trainable,
-                    trials={t["key"]: t for t in todo},
-                    references={t["reference"]: refs.get(t["reference"]) for t in todo},
-                    out=str(out),
-                    hooks=hooks,
-                    plugins=loaded_plugins(),
-                ),
-                {"cpu": cpus_per_trial},
-            )
+            failed.extend(_run_trials(todo, refs, out, cpus_per_trial=cpus_per_trial,
+                                      max_failures=max_failures, max_concurrent=max_concurrent,
+                                      verbose=verbose))  # fmt: skip
 
-            def name(trial) -> str:
-                return f"trial-{trial.config['trial']}"
-
-            tuner = tune.Tuner(
-                trainable,
-                param_space={"trial": tune.grid_search([t["key"] for t in todo])},
-                tune_config=tune.TuneConfig(
-                    max_concurrent_trials=max_concurrent,
-                    trial_name_creator=name,
-                    trial_dirname_creator=name,
-                ),
-                run_config=tune.RunConfig(
-                    name=f"sweep-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}",
-                    storage_path=str(out / "ray"),
-                    verbose=verbose,
-                    failure_config=tune.FailureConfig(max_failures=max_failures),
-                    callbacks=[_row_writer(out)],
-                ),
-            )
-            grid = tuner.fit()
-            for res in grid:
-                if res.error is not None:
-                    t = next(t for t in todo if t["key"] == res.config["trial"])
-                    if _read_row(out, t["key"]) is None:
-                        failed.append(
-                            {"key": t["key"], "label": t["label"], "error": repr(res.error)[:2000]}
-                        )
+    try:
+        if searching:
+            trials, search = search_rounds(spec, out, run, log)
+        else:
+            run(trials)
     finally:
-        result = write_results(out, spec, trials, refs, failed)
-        if started:
+        result = write_results(out, spec, trials, refs, failed, search)
+        if any(ray_started):
             import ray
 
             ray.shutdown()
     return result
+
+
+def _run_trials(todo: list[dict], refs: dict, out: Path, *, cpus_per_trial: int,
+                max_failures: int, max_concurrent: int | None,
+                verbose: int) -> list[dict]:  # fmt: skip
+    """Run ``todo`` as one Tune experiment (retries, rows written as they come); the trials
+    that failed past their retries without a row."""
+    from ray import tune
+
+    from navenv.plugins import loaded_plugins
+
+    hooks = {k: os.environ.get(v) for k, v in _HOOKS.items()}
+    # The trials' definitions travel in the object store; Tune's config is the key.
+    trainable = tune.with_resources(
+        tune.with_parameters(
+            _trainable,
+            trials={t["key"]: t for t in todo},
+            references={t["reference"]: refs.get(t["reference"]) for t in todo},
+            out=str(out),
+            hooks=hooks,
+            plugins=loaded_plugins(),
+        ),
+        {"cpu": cpus_per_trial},
+    )
+
+    def name(trial) -> str:
+        return f"trial-{trial.config['trial']}"
+
+    tuner = tune.Tuner(
+        trainable,
+        param_space={"trial": tune.grid_search([t["key"] for t in todo])},
+        tune_config=tune.TuneConfig(
+            max_concurrent_trials=max_concurrent,
+            trial_name_creator=name,
+            trial_dirname_creator=name,
+        ),
+        run_config=tune.RunConfig(
+            name=f"sweep-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}",
+            storage_path=str(out / "ray"),
+            verbose=verbose,
+            failure_config=tune.FailureConfig(max_failures=max_failures),
+            callbacks=[_row_writer(out)],
+        ),
+    )
+    failed = []
+    for res in tuner.fit():
+        if res.error is not None:
+            t = next(t for t in todo if t["key"] == res.config["trial"])
+            if _read_row(out, t["key"]) is None:
+                failed.append(
+                    {"key": t["key"], "label": t["label"], "error": repr(res.error)[:2000]}
+                )
+    return failed
 
 
 def _row_writer(out: Path):
@@ -1107,9 +1280,22 @@ def build_parser() -> argparse.ArgumentParser:
         f"Tune's domain DIST ({', '.join(SAMPLE_DISTRIBUTIONS)}; repeatable; crossed with "
         "--grid, prices and seeds), drawn up front with --sample-seed",
     )
-    d.add_argument("--num-samples", type=int, metavar="N", help="points drawn by --sample")
+    d.add_argument("--num-samples", type=int, metavar="N",
+                   help="points drawn by --sample (with --search: points suggested)")
     d.add_argument("--sample-seed", type=int, metavar="S",
-                   help="seed of the --sample draws (default 0)")
+                   help="seed of the --sample draws, or of the --search sampler (default 0)")
+    d.add_argument("--search", choices=sorted(SEARCHERS),
+                   help="adaptive search over the --sample space with Tune's searcher "
+                   "(optuna: OptunaSearch, TPE): rounds of --search-batch points, each scored "
+                   "by its return on --select-episodes training episodes (mean over --seeds) "
+                   "before the next round; one configuration (one value per --grid field, one "
+                   "price)")
+    d.add_argument("--search-batch", type=int, metavar="B",
+                   help="points per round of --search (default 2; the rounds, not the "
+                   "scheduling, fix the suggestions)")
+    d.add_argument("--select-episodes", type=int, metavar="K",
+                   help="training episodes (seeds from 700,000) that score each trial for "
+                   "--search (default 20 with --search, else 0: none)")
     d.add_argument(
         "--env-kwargs",
         metavar="JSON",
@@ -1185,6 +1371,9 @@ _DEFAULTS = {
     "sample": {},
     "num_samples": 0,
     "sample_seed": 0,
+    "search": None,
+    "search_batch": 2,
+    "select_episodes": 0,
     "env_kwargs": {},
     "seeds": [0],
     "comm_cost": None,
@@ -1210,18 +1399,24 @@ def _spec_from_args(args, ap) -> tuple[dict, Path]:
     except InvalidArgumentError as exc:
         ap.error(str(exc))
     for k in ("trainer", "seeds", "comm_cost", "timesteps", "episodes", "target_episodes",
-              "num_samples", "sample_seed"):
+              "num_samples", "sample_seed", "search", "search_batch", "select_episodes"):
         if getattr(args, k) is not None:
             given[k] = getattr(args, k)
+    if given.get("search") and "select_episodes" not in given and args.resume is None:
+        given["select_episodes"] = SEARCH_SELECT_EPISODES
     for k in ("timesteps", "episodes"):
         if k in given and given[k] < 1:
             ap.error(f"--{k}: expected a positive number, got {given[k]}")
     if given.get("target_episodes", 0) < 0:
         ap.error("--target-episodes: expected 0 or more")
+    if given.get("select_episodes", 0) < 0:
+        ap.error("--select-episodes: expected 0 or more")
     if given.get("sample") and given.get("num_samples", 0) < 1:
         ap.error("--sample: give --num-samples N (N >= 1), the number of points to draw")
     if given.get("num_samples") and not given.get("sample"):
         ap.error("--num-samples: give the fields to draw with --sample FIELD=DIST:LO:HI")
+    if given.get("search_batch") is not None and not given.get("search"):
+        ap.error("--search-batch: only with --search")
     if "seeds" in given and len(set(given["seeds"])) != len(given["seeds"]):
         ap.error("--seeds: a seed is given twice")
     if "comm_cost" in given and len(set(given["comm_cost"])) != len(given["comm_cost"]):
@@ -1257,6 +1452,8 @@ def main(argv=None) -> dict:
     except ImportError:
         ap.error('needs Ray Tune: pip install -e ".[ray]" (or pip install "ray[tune]")')
     try:
+        if spec["search"]:
+            check_search(spec)
         trial_specs(spec)  # every trial's configuration checked before Ray starts
         result = sweep(
             spec,
@@ -1271,11 +1468,18 @@ def main(argv=None) -> dict:
     except InvalidArgumentError as exc:
         ap.error(str(exc))
     print(format_aggregate(result["aggregate"]))
+    best = (result.get("search") or {}).get("best")
+    if best:
+        print(f"best of the search by {SEARCH_METRIC} (training episodes): point "
+              f"{best['point']} {best['config']}, {SEARCH_METRIC} {best[SEARCH_METRIC]:.4g}; "
+              f"held-out return {best['heldout']['return_mean']:.4g}")
     print(
         f"{len(result['trials'])} trial rows in {Path(out) / 'results.json'} (and "
         f"results.csv, aggregate.csv{', pareto.png' if result.get('plot') else ''})"
     )
-    if result["failed"] or result["missing"]:
+    if result["failed"] or result["missing"] or not (result.get("search") or {}).get(
+        "complete", True
+    ):
         raise SystemExit(
             f"train.sweep: {len(result['missing'])} trial(s) without a row "
             f"({len(result['failed'])} failed past their retries); run again with "
