@@ -27,6 +27,8 @@ import math
 import numba
 import numpy as np
 
+from navenv.observation import FIELDS
+
 # Rows of the output blocks: floats (B, N) ...
 FL_REWARD = 0
 FL_NAV = 1  # step mean of max_i ||y_s - y_id||, capped
@@ -75,9 +77,13 @@ I_THRESHOLD = 15  # 1: threshold mode (eps_prev is recorded), 0: broadcast mode
 I_ST_DIVERGED = 16
 I_ST_FINISHED = 17
 I_LAY = 18  # ip[I_LAY + L_*]: start of the field (ObservationLayout), -1 when absent
-LAY_NAMES = ("y_s", "u_s", "last_broadcast", "gap", "time_since_broadcast", "time",
-             "time_to_go", "eps_prev", "neighbours", "neighbour_mask", "y_real")  # fmt: skip
-L_YS, L_US, L_LAST, L_GAP, L_TSB, L_TIME, L_TOGO, L_EPS, L_NB, L_MASK, L_YREAL = range(11)
+LAY_NAMES = tuple(f.name for f in FIELDS if f.compiled)
+# The writer's slots of the fields, as compile-time constants.
+(L_YS, L_US, L_LAST, L_GAP, L_TSB, L_TIME, L_TOGO, L_EPS, L_NB, L_MASK, L_YREAL) = (
+    LAY_NAMES.index(n)
+    for n in ("y_s", "u_s", "last_broadcast", "gap", "time_since_broadcast", "time",
+              "time_to_go", "eps_prev", "neighbours", "neighbour_mask", "y_real")
+)  # fmt: skip
 I_SIZE = I_LAY + len(LAY_NAMES)
 
 # Entries of ``fp``.

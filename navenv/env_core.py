@@ -35,6 +35,7 @@ from navenv.analysis import dob_l1_norm
 from navenv.dynamics import local_layout
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError, ShapeError
 from navenv.network import Network
+from navenv.observation import BOUNDS, FIELDS, OBS_CLIP, field_size
 from navenv.scenarios import make_scenario, scenario_parameters
 from navenv.channels import Channel, make_channel
 from navenv.simulator import (
@@ -52,8 +53,6 @@ from navenv.triggers import Event, Never, Trigger, make_trigger
 __all__ = ["ACTION_MODES", "CHANNEL_INFO_KEYS", "NCSConfig", "NCSCore", "ObservationLayout"]
 
 ACTION_MODES = ("threshold", "broadcast")
-#: Output-like observation fields are clipped to this magnitude (float32, finite bounds).
-OBS_CLIP = 1e3
 #: The per-step error term of the reward is clipped here, which bounds the worst step cost.
 ERROR_CAP = 100.0
 #: In the reward an agent's broadcasts in one step count up to this many per substep (the event
@@ -83,27 +82,11 @@ class ObservationLayout:
     def build(cls, m: int, max_deg: int, observe_real: bool, observe_age: bool = False,
               observe_comm_cost: bool = False) -> ObservationLayout:
         """The layout of an agent's observation for m outputs, ``max_deg`` neighbour slots and
-        the optional fields."""
-        fields = [
-            ("y_s", m),  # navigator output
-            ("u_s", m),  # navigator input
-            ("last_broadcast", m),  # value the agent sent last
-            ("gap", m),  # y_s - last_broadcast (the event trigger's signal)
-            ("time_since_broadcast", 1),
-            ("time", 1),
-            ("time_to_go", 1),
-            ("eps_prev", 1),  # threshold in force during the last step (0 in broadcast mode)
-            ("neighbours", max_deg * m),  # held neighbour values minus y_s, padded
-            ("neighbour_mask", max_deg),  # 1 for a real neighbour, 0 for padding
-        ]
-        if observe_real:
-            fields.append(("y_real", m))
-        if observe_age:
-            # Seconds since each held neighbour value was sent (padded with 0).
-            fields.append(("age", max_deg))
-        if observe_comm_cost:
-            # The copy's price of a broadcast (for a policy conditioned on it).
-            fields.append(("comm_cost", 1))
+        the optional fields (``navenv.observation.FIELDS``, in its order)."""
+        options = {"observe_real": observe_real, "observe_age": observe_age,
+                   "observe_comm_cost": observe_comm_cost}  # fmt: skip
+        fields = [(f.name, field_size(f, m, max_deg)) for f in FIELDS
+                  if f.option is None or options[f.option]]  # fmt: skip
         slices, start = {}, 0
         for name, size in fields:
             slices[name] = slice(start, start + size)
@@ -478,6 +461,17 @@ class NCSCore:
         ip[EK.I_ST_DIVERGED], ip[EK.I_ST_FINISHED] = K.ST_DIVERGED, _ST_FINISHED
         for k, name in enumerate(EK.LAY_NAMES):
             ip[EK.I_LAY + k] = L[name].start if name in L.slices else -1
+        writers = self._python_fields()
+        missing = [f.name for f in FIELDS if not f.compiled and f.name in L.slices
+                   and f.name not in writers]  # fmt: skip
+        if missing:
+            raise NotImplementedError(
+                f"observation fields {missing} are declared with compiled=False in "
+                "navenv.observation.FIELDS but have no writer: add one to "
+                "NCSCore._python_fields (or a line of _env_kernel._write_observations)"
+            )
+        self._py_writers = [(f.name, writers[f.name]) for f in FIELDS
+                            if not f.compiled and f.name in L.slices]  # fmt: skip
         fp = np.zeros(EK.F_SIZE)
         fp[EK.F_SUBSTEP], fp[EK.F_SPAN] = cfg.substep, cfg.decision_period
         fp[EK.F_COMM_COST], fp[EK.F_ERROR_WEIGHT] = cfg.comm_cost, cfg.error_weight
@@ -768,21 +762,22 @@ class NCSCore:
         age = np.clip(age, 0.0, self.cfg.horizon) * self._nb_mask[:, :, None]
         return np.moveaxis(age, -1, 0)
 
-    def _observe_age(self, obs: np.ndarray, copies=None) -> None:
-        if self.cfg.observe_comm_cost:
-            sl = self.layout["comm_cost"]
-            price = np.minimum(self.comm_cost, OBS_CLIP).astype(np.float32)[:, None, None]
+    def _python_fields(self) -> dict[str, Callable[[], np.ndarray]]:
+        """The writers of the observation fields that the compiled writer leaves out
+        (``navenv.observation.Field.compiled`` False): name -> values (B, N, size) or
+        broadcastable to it, within the field's bounds."""
+        return {
+            "age": self._ages,
+            "comm_cost": lambda: np.minimum(self.comm_cost, OBS_CLIP)[:, None, None],
+        }
+
+    def _write_python_fields(self, obs: np.ndarray, copies=None) -> None:
+        for name, value in self._py_writers:
+            v, sl = value().astype(np.float32), self.layout[name]
             if copies is None:
-                obs[:, :, sl] = price
+                obs[:, :, sl] = v
             else:
-                obs[copies, :, sl] = price[copies]
-        if self.cfg.observe_age:
-            age = self._ages()
-            sl = self.layout["age"]
-            if copies is None:
-                obs[:, :, sl] = age
-            else:
-                obs[copies, :, sl] = age[copies]
+                obs[copies, :, sl] = v[copies]
 
     def set_trigger_params(self, params) -> None:
         """Parameters of broadcast mode's base trigger per copy: ``params`` (N, k) or
@@ -930,7 +925,7 @@ class NCSCore:
             self._step_count, self._total_bcast, self._diverged, self._truncated, self._rho,
             self._ys_max, hood, self.comm_cost, obs, fl, it, fg, done, *self._consts,
         )  # fmt: skip
-        self._observe_age(obs)
+        self._write_python_fields(obs)
         return obs, (fl, it, fg), done, ended
 
     def _hood_costs(self, c: Counters) -> np.ndarray:
@@ -957,25 +952,21 @@ class NCSCore:
             out = np.empty((self.B, self.N, self.layout.size), dtype=np.float32)
         copies = np.arange(self.B) if copies is None else np.asarray(copies, dtype=np.int64)
         EK.observe(out, copies, st.X, st.H, st.kstep, self._eps_prev, *self._consts)
-        self._observe_age(out, copies)
+        self._write_python_fields(out, copies)
         return out
 
     def obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Finite lower and upper bounds (float32) of an agent's observation: output-like
-        fields in [-OBS_CLIP, OBS_CLIP], times in [0, horizon], ``eps_prev`` in [0, eps_max],
-        the mask in [0, 1]."""
+        """Finite lower and upper bounds (float32) of an agent's observation, each field's from
+        its kind (``navenv.observation.BOUNDS``): output-like fields in [-OBS_CLIP, OBS_CLIP],
+        times in [0, horizon], ``eps_prev`` in [0, eps_max], the mask in [0, 1]."""
         L = self.layout
-        lo = np.full(L.size, -OBS_CLIP, dtype=np.float32)
-        hi = np.full(L.size, OBS_CLIP, dtype=np.float32)
-        h = self.cfg.horizon
-        for name in ("time_since_broadcast", "time", "time_to_go"):
-            lo[L[name]], hi[L[name]] = 0.0, h
-        lo[L["eps_prev"]], hi[L["eps_prev"]] = 0.0, self.cfg.eps_max
-        lo[L["neighbour_mask"]], hi[L["neighbour_mask"]] = 0.0, 1.0
-        if "age" in L.slices:
-            lo[L["age"]], hi[L["age"]] = 0.0, h
-        if "comm_cost" in L.slices:
-            lo[L["comm_cost"]] = 0.0
+        numbers = {"-1000": -OBS_CLIP, "1000": OBS_CLIP, "0": 0.0, "1": 1.0,
+                   "horizon": self.cfg.horizon, "eps_max": self.cfg.eps_max}  # fmt: skip
+        lo = np.empty(L.size, dtype=np.float32)
+        hi = np.empty(L.size, dtype=np.float32)
+        for f in FIELDS:
+            if f.name in L.slices:
+                lo[L[f.name]], hi[L[f.name]] = (numbers[x] for x in BOUNDS[f.bounds])
         return lo, hi
 
     def state_array(self) -> np.ndarray:

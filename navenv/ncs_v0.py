@@ -21,6 +21,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 from navenv import _env_kernel as EK
 from navenv.env_core import _BOOL_THRESHOLD, CHANNEL_INFO_KEYS, NCSConfig, NCSCore
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
+from navenv.observation import table as observation_table
 from navenv.simulator import Signals
 
 __all__ = ["NCSGymEnv", "NCSParallelEnv", "batched_env", "env", "gym_env", "parallel_env",
@@ -65,28 +66,9 @@ class NCSParallelEnv(ParallelEnv):
     ``Box`` float32 per agent, local information only (never the ideal model); fields by name in
     ``env.observation_layout`` (a :class:`navenv.env_core.ObservationLayout`):
 
-    ======================  =======  ====================================================
-    field                   size     meaning
-    ======================  =======  ====================================================
-    y_s                     m        navigator output
-    u_s                     m        navigator input
-    last_broadcast          m        value the agent sent last
-    gap                     m        ``y_s - last_broadcast``
-    time_since_broadcast    1        seconds since the agent's last broadcast
-    time                    1        seconds since the episode began
-    time_to_go              1        seconds until the horizon
-    eps_prev                1        threshold in force during the last step (0: broadcast mode)
-    neighbours              D m      held neighbour values minus ``y_s`` (D = max in-degree),
-                                     zero-padded
-    neighbour_mask          D        1 for a real neighbour, 0 for padding
-    y_real                  m        the agent's real output (only with ``observe_real=True``)
-    age                     D        seconds since each held neighbour value was sent, zero-
-                                     padded (only with ``observe_age=True``)
-    comm_cost               1        the copy's price of a broadcast (only with
-                                     ``observe_comm_cost=True``)
-    ======================  =======  ====================================================
+    {observation_fields}
 
-    Output-like fields are clipped to ``[-1000, 1000]``; times lie in ``[0, horizon]``.
+    D is the largest in-degree; the fields come from ``navenv.observation.FIELDS``.
 
     Rewards
     -------
@@ -440,6 +422,11 @@ class NCSParallelEnv(ParallelEnv):
 
 #: Action types that are valid numbers as they come, converted by ``float`` to what the general
 #: path of ``_action_value`` gives them; it runs for anything else (and does the rejecting).
+# The table of observation fields is written from their one declaration.
+NCSParallelEnv.__doc__ = NCSParallelEnv.__doc__.replace(
+    "{observation_fields}", observation_table("    ").lstrip()
+)
+
 _SCALAR_TYPES = frozenset({float, bool, np.float64, np.float32, np.float16, np.bool_, np.int8,
                            np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32,
                            np.uint64})  # fmt: skip
