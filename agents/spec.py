@@ -17,6 +17,8 @@ Grammar (numbers in Python float syntax)::
     always                    Always()                         every decision instant
     never                     Never()                          only the t = 0 broadcasts
     random:P                  Random(P)                        probability P per decision instant
+    NAME:P1,..,Pk             RegisteredTrigger(NAME, ...)     a plug-in trigger registered with
+                                                               navenv.triggers.register_trigger
     priced:C1=RULE1;C2=RULE2  PricedRule(...)                  a threshold rule per price, read
                                                                from the comm_cost observation
                                                                (``agents.priced``)
@@ -48,6 +50,7 @@ another library, and every tool that takes policy names (``train.evaluate``, ``t
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -64,7 +67,9 @@ from agents.baselines import (
     Periodic,
     Random,
     StateTrigger,
+    TriggerPolicy,
 )
+from navenv import triggers as T
 from navenv.errors import InvalidArgumentError, UnknownNameError
 from navenv.triggers import parse_values
 
@@ -84,6 +89,23 @@ ANALYTIC_FAMILIES = {
     "always": (Always, 0),
     "never": (Never, 0),
 }
+
+
+class RegisteredTrigger(TriggerPolicy):
+    """The policy of a trigger registered with :func:`navenv.triggers.register_trigger`
+    (``NAME:P1,..,Pk``, native with ``@native``)."""
+
+    def __init__(self, family: str, *values) -> None:
+        self.family = family
+        super().__init__(T.TRIGGER_FAMILIES[family][0](*values))
+
+
+def _add_registered(name: str) -> None:
+    ANALYTIC_FAMILIES[name] = (functools.partial(RegisteredTrigger, name),
+                               len(T.REGISTERED_TRIGGERS[name][1]))  # fmt: skip
+
+
+T.on_register(_add_registered)
 
 
 

@@ -2,10 +2,10 @@
 
 :class:`navenv.env_core.NCSCore` calls :func:`finish_step` once per step, after
 ``navenv.simulator.advance``: the episode bookkeeping, rewards, observations and per-step info
-arrays of every copy in one pass over the core's arrays. For one copy that work used to be a
-few hundred numpy calls on tiny arrays, each costing far more in call overhead than in
-arithmetic. This module is the implementation of those pieces (observation fields, reward,
-episode flags); there is no numpy version beside it.
+arrays of every copy in one pass over the core's arrays. In numpy, one copy's step would be a
+few hundred calls on tiny arrays, each costing far more in call overhead than in arithmetic.
+This module is the implementation of those pieces (observation fields, reward, episode flags);
+there is no numpy version beside it.
 
 The arithmetic is that of the numpy expressions it replaced, operation for operation (numba
 without fastmath: no reassociation, no fused multiply-add), so results are the same bit for

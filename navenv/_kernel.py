@@ -46,6 +46,13 @@ if _PURE:
 
     _batch_step_at = _step_at
 
+    def _rule_at(address):
+        """A plug-in rule's Python form (the plain build calls it where the compiled build
+        calls the rule's C address)."""
+        from navenv.triggers import plugin_rule_at
+
+        return plugin_rule_at(address)
+
     def _borrowed(a):
         return a
 
@@ -91,6 +98,10 @@ else:
     # integer) rather than the cfunc object, whose typing costs ~40 µs of Python per call.
     _step_at = _function_at(STEP_SIGNATURE)
     _batch_step_at = _function_at(BATCH_STEP_SIGNATURE)
+    # A plug-in trigger rule (navenv.triggers.Plugin): phi = rule(t, gap, time since the
+    # broadcast, ||(Lap yhat)_i||_inf, p0, p1, p2, p3), the agent's PLUGIN_PARAMS parameters.
+    RULE_SIGNATURE = types.float64(*(types.float64,) * 8)
+    _rule_at = _function_at(RULE_SIGNATURE)
 
     @intrinsic
     def _borrowed(typingctx, arr):
@@ -119,6 +130,8 @@ TRIG_STATE = 4
 TRIG_CENTRAL = 5
 TRIG_COMBINED = 6
 TRIG_DYNAMIC = 7
+TRIG_PLUGIN = 8  # a compiled rule called through its C address (trig[3])
+PLUGIN_PARAMS = 4  # rows of Q per agent for TRIG_PLUGIN
 
 # Rows of Q per agent for TRIG_DYNAMIC: the parameters c0, sigma, theta, beta, delta, eta0, then
 # the internal variable eta at the start of the current piece and at the end of the piece being
@@ -541,6 +554,23 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                 # theta (d ||e||^2 - sigma q / 4 - d c0^2) >= eta, eta at the end of the piece.
                 PHI[i, b] = (Q[r + 2, b] * (deg * e2 - 0.25 * Q[r + 1, b] * q - deg * c0 * c0)
                              - Q[r + DYN_TRIAL, b])
+    elif kind == TRIG_PLUGIN:
+        rule = _rule_at(trig[3])
+        for j in range(na):
+            i = agents[j]
+            deg = 0.0
+            for e in range(indptr[i], indptr[i + 1]):
+                deg += w[e]
+            _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
+            for b in range(b0, b0 + nb):
+                lv = 0.0
+                for c in range(m):
+                    v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
+                    if v > lv:
+                        lv = v
+                r = qo + PLUGIN_PARAMS * i
+                PHI[i, b] = rule(tt[b], G[0, b], tt[b] - H[o_tl + i, b], lv, Q[r, b],
+                                 Q[r + 1, b], Q[r + 2, b], Q[r + 3, b])
     else:  # TRIG_CENTRAL: ||yhat - y_s||_2 >= sigma ||Lap y_s||_2 / ||Lap||_2, all agents at once
         for b in range(b0, b0 + nb):
             gap2 = 0.0

@@ -207,10 +207,11 @@ def advance(
     if counters is None:
         counters = Counters.zeros(N, B)
     # The trigger's parameters are the first rows of Q.
-    key = ("trig", trigger.kind, trigger.sample_every(dt))
+    # [kind, first row of its parameters, check period in substeps, a plug-in rule's address]
+    key = ("trig", trigger.kind, trigger.sample_every(dt), trigger.rule_address())
     trig = args_memo.get(key)
     if trig is None:
-        trig = args_memo[key] = np.array([key[1], 0, key[2], 0], dtype=np.int64)
+        trig = args_memo[key] = np.array([key[1], 0, key[2], key[3]], dtype=np.int64)
     prep = args_memo.get(network)
     if prep is None:
         prep = args_memo[network] = [network.uncertainty.make_callback(N, network.n), (0, 0)]

@@ -33,9 +33,12 @@ __all__ = [
     "Event",
     "Never",
     "Periodic",
+    "Plugin",
     "StateEvent",
     "Trigger",
     "make_trigger",
+    "on_register",
+    "register_trigger",
     "sampled",
 ]
 
@@ -153,6 +156,10 @@ class Trigger:
         """The integrator's rows (..., N, k) from parameter values (..., N, len(PARAMS)) in the
         order of ``PARAMS``: the same for every trigger without an internal state."""
         return np.asarray(values, dtype=np.float64)
+
+    def rule_address(self) -> int:
+        """The C address of a plug-in rule (:class:`Plugin`), 0 for the built-in kinds."""
+        return 0
 
     def sample_every(self, dt: float) -> int:
         """Check period in substeps (0: continuous); ``every`` must be a multiple of ``dt``."""
@@ -556,6 +563,143 @@ class Centralized(Trigger):
         return f"Centralized({self.sigma})"
 
 
+#: Plug-in rules: the rule (a numba dispatcher) -> its C callback; the callback's address ->
+#: the rule's scalar Python form (what the plain build of the kernel calls).
+_PLUGIN_CFUNCS: dict = {}
+_PLUGIN_BY_ADDRESS: dict = {}
+
+
+def plugin_rule_at(address: int):
+    """The rule registered at ``address`` as a Python function of the kernel's 8 scalars."""
+    rule = _PLUGIN_BY_ADDRESS[address]
+    return lambda t, gap, since, lap, p0, p1, p2, p3: rule(t, gap, since, lap, (p0, p1, p2, p3))
+
+
+def _plugin_address(rule) -> int:
+    """Compile ``rule``'s C callback once per process; its address."""
+    cf = _PLUGIN_CFUNCS.get(rule)
+    if cf is None:
+        import numba
+
+        if numba.config.DISABLE_JIT:  # no callbacks: the plain kernel looks the rule up
+            address = max(_PLUGIN_BY_ADDRESS, default=0) + 1
+            _PLUGIN_BY_ADDRESS[address] = rule
+            cf = _PLUGIN_CFUNCS[rule] = address
+            return address
+
+        def callback(t, gap, since, lap, p0, p1, p2, p3):
+            return rule(t, gap, since, lap, (p0, p1, p2, p3))
+
+        try:
+            compiled = numba.cfunc(K.RULE_SIGNATURE, cache=False)(callback)
+        except numba.core.errors.NumbaError as exc:
+            raise InvalidArgumentError(
+                f"Plugin: the rule {getattr(rule, '__name__', rule)!r} does not compile as "
+                "rule(t, gap, since, lap_hat, p) -> float with four floats and p a tuple of "
+                f"{K.PLUGIN_PARAMS} floats (numba says: {str(exc).splitlines()[0]})"
+            ) from None
+        _PLUGIN_BY_ADDRESS[compiled.address] = rule
+        cf = _PLUGIN_CFUNCS[rule] = compiled
+    return cf if isinstance(cf, int) else cf.address
+
+
+class Plugin(Trigger):
+    r"""A trigger rule of your own, run by the integrator with exact event location and no
+    recompile of the kernel: agent ``i`` fires when ``rule(t, gap, since, lap_hat, p) >= 0``.
+
+    ``rule`` is a function of floats: ``t`` the time, ``gap``
+    :math:`\|y_i^s - \hat y_i^s\|_\infty` (the gap to its last broadcast), ``since`` the
+    seconds since that broadcast, ``lap_hat`` :math:`\|(Lap\,\hat y^s)_i\|_\infty` (from the
+    values it holds) and ``p`` a tuple of the agent's ``PLUGIN_PARAMS`` = 4 parameters
+    (``params`` zero-padded). It must be continuous in time between broadcasts, as every
+    built-in rule is, for the event locator. A plain Python function is compiled with
+    ``numba.njit``; it is compiled once per process into a C callback, which the kernel calls
+    through its address (the generated steps' mechanism), so adding a rule costs its own
+    compile of about a second, never the kernel's.
+
+    ``params``: up to 4 numbers shared by the agents, or an (N, k) array of one row per agent.
+    The same :meth:`phi` runs in numpy for policies (``agents.baselines.TriggerPolicy``).
+    A pickled Plugin carries its rule (by reference, as pickle does functions), never the
+    callback's address: each process compiles its own.
+
+    Example: ``Plugin(lambda t, gap, since, lap, p: gap - p[0] * math.exp(-since / p[1]),
+    (0.2, 2.0))``, a threshold that shrinks while the agent stays silent.
+    """
+
+    kind = K.TRIG_PLUGIN
+
+    def __init__(self, rule, params=(), *, names=None, name: str | None = None) -> None:
+        import numba
+
+        if not callable(rule):
+            raise ArgumentTypeError(f"Plugin: rule must be a function, got {rule!r}")
+        self.rule = rule if hasattr(rule, "py_func") else numba.njit(rule)
+        P = np.atleast_1d(np.asarray(params, dtype=np.float64))
+        if P.ndim > 2 or P.shape[-1] > K.PLUGIN_PARAMS or not np.all(np.isfinite(P)):
+            raise InvalidArgumentError(
+                f"Plugin: params must be at most {K.PLUGIN_PARAMS} finite numbers, or an (N, k) "
+                f"array with k <= {K.PLUGIN_PARAMS}, got {params!r}"
+            )
+        #: The parameters' names (``p0, p1, ...`` unless given), each also an attribute holding
+        #: its value (a number, or one per agent), as the built-in triggers have.
+        self.PARAMS = tuple(names) if names is not None else tuple(
+            f"p{k}" for k in range(P.shape[-1]))  # fmt: skip
+        if len(self.PARAMS) != P.shape[-1]:
+            raise InvalidArgumentError(
+                f"Plugin: {len(self.PARAMS)} names {self.PARAMS} for {P.shape[-1]} parameters"
+            )
+        for k, n in enumerate(self.PARAMS):
+            col = P[..., k]
+            setattr(self, n, float(col) if col.ndim == 0 else col)
+        self._params = P
+        self.name = name or getattr(rule, "__name__", "rule")
+        _plugin_address(self.rule)  # compiles now, so that a bad rule fails here
+
+    @classmethod
+    def kernel_rows(cls, values: np.ndarray) -> np.ndarray:
+        """The integrator's rows (..., N, 4): the values zero-padded to ``PLUGIN_PARAMS``."""
+        values = np.asarray(values, dtype=np.float64)
+        out = np.zeros((*values.shape[:-1], K.PLUGIN_PARAMS))
+        out[..., : values.shape[-1]] = values
+        return out
+
+    def rule_address(self) -> int:
+        """The address of the rule's C callback in this process."""
+        return _plugin_address(self.rule)
+
+    def params(self, N):
+        """The parameters zero-padded to ``PLUGIN_PARAMS`` columns, one row per agent, (N, 4)."""
+        P = self._params
+        rows = np.broadcast_to(P, (N, P.shape[-1])) if P.ndim == 1 else P
+        if rows.shape[0] != N:
+            raise ShapeError(f"Plugin: params has {rows.shape[0]} rows for {N} agents")
+        return self.kernel_rows(rows)
+
+    def same_as(self, other, N):
+        """The same rule (the same function) with the same parameters."""
+        def fn(r):
+            return getattr(r, "py_func", r)
+
+        return super().same_as(other, N) and fn(self.rule) is fn(other.rule)
+
+    def phi(self, *, t, gap_inf=None, last_time=None, lap_hat_inf=None, **rest):
+        """``rule(t, gap_inf, t - last_time, lap_hat_inf, p)`` (..., N), element by element."""
+        _check_signals(rest)
+        gap = _need(gap_inf, "gap_inf", self)
+        since = _time(t) - _need(last_time, "last_time", self)
+        lap = _need(lap_hat_inf, "lap_hat_inf", self)
+        P = self.params(gap.shape[-1])
+        tt, gap, since, lap = np.broadcast_arrays(_time(t), gap, since, lap)
+        out = np.empty(gap.shape)
+        rule = self.rule
+        for idx in np.ndindex(gap.shape):
+            out[idx] = rule(tt[idx], gap[idx], since[idx], lap[idx], tuple(P[idx[-1]]))
+        return out
+
+    def __repr__(self):
+        return f"Plugin({self.name}, {self._params.tolist()!r})"
+
+
 class _Sampled(Trigger):
     def __init__(self, inner: Trigger, every: float) -> None:
         self.inner = inner
@@ -564,6 +708,9 @@ class _Sampled(Trigger):
 
     def params(self, N):
         return self.inner.params(N)
+
+    def rule_address(self) -> int:
+        return self.inner.rule_address()
 
     def check(self, network):
         self.inner.check(network)
@@ -654,10 +801,81 @@ def check_runnable(trigger: Trigger) -> Trigger:
 
 
 _USE = ("Use a built-in trigger (Event, DecayingEvent, StateEvent, Combined, Dynamic, Periodic, "
-        "Centralized; make_trigger names them) with your parameters, or act with your rule as a "
-        "policy in broadcast mode (agents.baselines.TriggerPolicy)")
+        "Centralized; make_trigger names them) with your parameters, write your rule as a "
+        "compiled plug-in (navenv.triggers.Plugin(rule, params), events located), or act with "
+        "it as a policy in broadcast mode (agents.baselines.TriggerPolicy)")
 _BUILTIN_BY_KIND = {c.kind: c for c in (Periodic, Event, DecayingEvent, StateEvent, Combined,
-                                        Dynamic, Centralized)}  # fmt: skip
+                                        Dynamic, Centralized, Plugin)}  # fmt: skip
+
+
+#: Triggers registered by name (:func:`register_trigger`): name -> (rule, parameter names,
+#: bounds or None). ``agents.spec`` and ``train.families`` subscribe with :func:`on_register`.
+REGISTERED_TRIGGERS: dict = {}
+_ON_REGISTER: list = []
+
+
+def on_register(hook) -> None:
+    """Call ``hook(name)`` for every trigger registered so far and every later one."""
+    _ON_REGISTER.append(hook)
+    for name in REGISTERED_TRIGGERS:
+        hook(name)
+
+
+def register_trigger(name: str, rule, params, *, bounds=None, overwrite: bool = False) -> None:
+    """Make ``NAME:P1,..,Pk`` the name of the plug-in trigger ``Plugin(rule, (P1, .., Pk))``.
+
+    ``params`` names its parameters (at most ``PLUGIN_PARAMS``). The name then works wherever
+    a built-in family's does: :func:`make_trigger`, the env's ``trigger=``, the policy names
+    and sweeps of ``agents.spec`` (``NAME:P1,..,Pk@native`` runs it inside the integrator) and
+    so ``train.evaluate``. ``bounds`` (``{param: (lo, hi)}``, a log scale where ``lo > 0``)
+    makes it a space of ``python -m train.tune`` (``NAME@native``). A command-line tool sees a
+    registration made by a module it imports first (``--plugin MODULE``, ``navenv.plugins``)."""
+    if not isinstance(name, str) or not name.isidentifier() or name != name.lower():
+        raise InvalidArgumentError(
+            f"register_trigger: name must be a lower-case identifier such as 'mydwell', got "
+            f"{name!r}"
+        )
+    if name == "never" or (name in TRIGGER_FAMILIES and not (
+            overwrite and name in REGISTERED_TRIGGERS)):  # fmt: skip
+        raise InvalidArgumentError(
+            f"register_trigger: {name!r} is taken; choose another name"
+            + (", or pass overwrite=True" if name in REGISTERED_TRIGGERS else "")
+        )
+    params = tuple(params)
+    if not 1 <= len(params) <= K.PLUGIN_PARAMS or not all(
+            isinstance(p, str) and p.isidentifier() for p in params):  # fmt: skip
+        raise InvalidArgumentError(
+            f"register_trigger: params must name 1 to {K.PLUGIN_PARAMS} parameters, got "
+            f"{params!r}"
+        )
+    if bounds is not None:
+        if set(bounds) != set(params):
+            raise InvalidArgumentError(
+                f"register_trigger: bounds must give (lo, hi) for each of {params}, got "
+                f"{sorted(bounds)}"
+            )
+        for p, (lo, hi) in bounds.items():
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise InvalidArgumentError(
+                    f"register_trigger: bounds[{p!r}] must be finite with lo < hi, got "
+                    f"{(lo, hi)!r}"
+                )
+        bounds = {p: (float(bounds[p][0]), float(bounds[p][1])) for p in params}
+    rule = rule if hasattr(rule, "py_func") else __import__("numba").njit(rule)
+    _plugin_address(rule)  # a rule that does not compile fails here, not at first use
+
+    def factory(*values):
+        cols = [np.asarray(v, dtype=np.float64) for v in values]
+        N = max((c.size for c in cols if c.ndim), default=0)
+        P = np.stack([np.broadcast_to(c, (N,)) for c in cols], axis=1) if N else np.array(
+            [float(c) for c in cols])  # fmt: skip
+        return Plugin(rule, P, names=params, name=name)
+
+    factory.__name__ = f"Plugin[{name}]"
+    TRIGGER_FAMILIES[name] = (factory, params)
+    REGISTERED_TRIGGERS[name] = (rule, params, bounds)
+    for hook in _ON_REGISTER:
+        hook(name)
 
 
 def make_trigger(spec) -> Trigger:

@@ -244,6 +244,10 @@ def _cases() -> dict:
         "navenv.triggers.Dynamic": lambda: _call(T.Dynamic, 0.03, 0.5, 1.0, 2.0, 0.5, 0.1),
         "navenv.triggers.DynamicAssumptionError": lambda: _call(T.DynamicAssumptionError, "msg"),
         "navenv.triggers.make_trigger": lambda: _call(T.make_trigger, "event:0.4"),
+        "navenv.triggers.Plugin": lambda: _call(T.Plugin, _plugin_rule, (0.1,)),
+        "navenv.triggers.register_trigger": lambda: _call(T.register_trigger, "kwargs_case",
+                                                          _plugin_rule, ("eps",)),
+        "navenv.triggers.on_register": lambda: _call(T.on_register, lambda name: None),
         # Binding fails before the body runs: no handler is attached.
         "navenv._compile_notice.log_to_stderr": lambda: _call(_obj("navenv.log_to_stderr")),
         # navenv.channels
@@ -454,6 +458,10 @@ def _trigger(name, *args):
     return lambda: getattr(importlib.import_module("navenv.triggers"), name)(*args)
 
 
+def _plugin_rule(t, gap, since, lap, p):
+    return gap - p[0]
+
+
 _TRIGGERS = {
     "Trigger": _trigger("Trigger"),
     "Never": _trigger("Never"),
@@ -464,6 +472,7 @@ _TRIGGERS = {
     "Centralized": _trigger("Centralized", 0.2),
     "Combined": _trigger("Combined", 0.1, 0.5, 0.5, 0.2),
     "Dynamic": _trigger("Dynamic", 0.03, 0.5, 1.0, 2.0, 0.5, 0.1),
+    "Plugin": _trigger("Plugin", _plugin_rule, (0.1,)),
 }
 
 #: Cases the walk does not find by itself (objects returned by public functions).

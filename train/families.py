@@ -142,6 +142,20 @@ FAMILIES: dict[str, Family] = {f.label: f for f in (
 )}  # fmt: skip
 
 
+def _add_registered(name: str) -> None:
+    """A trigger registered with bounds (``navenv.triggers.register_trigger``) as a native
+    space; its first parameter is taken as the level that moves the rate most."""
+    bounds = T.REGISTERED_TRIGGERS[name][2]
+    if bounds is None:
+        return
+    dims = tuple(Dim(p, lo, hi, log=lo > 0) for p, (lo, hi) in bounds.items())
+    fam = Family(name, "native", dims)
+    FAMILIES[fam.label] = fam
+
+
+T.on_register(_add_registered)
+
+
 def degree_classes(network) -> np.ndarray:
     """Class index per agent (N,): agents of equal weighted in-degree share a class (an agent
     can tell its degree from the neighbour mask of its observation)."""

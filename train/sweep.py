@@ -51,7 +51,8 @@ trial's own rate (``train.tune.tune_at_rate`` on K training episodes, then
 ``own_rate_comparison``): per trial, because every trial has its own rate (default 0: off).
 
 **Results** in ``--out DIR``: ``results.json`` (``trials``: one row per trial; ``aggregate``: per
-configuration, the mean and 95 % t-interval over its seeds; ``references``; ``failed``),
+configuration, the mean and 95 % t-interval over its seeds; ``references``; ``failed``; with
+``--search``, ``search``: every point's score and the best point with its held-out aggregate),
 ``results.csv`` and ``aggregate.csv``, ``pareto.png`` (with matplotlib: every trial, the mean
 over seeds with its intervals, the tuned envelope), ``sweep.json`` (the sweep's definition),
 ``trials/<key>.json`` (each finished trial's row), ``runs/<key>/`` (each trial's model and
