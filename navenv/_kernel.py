@@ -555,22 +555,11 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                 PHI[i, b] = (Q[r + 2, b] * (deg * e2 - 0.25 * Q[r + 1, b] * q - deg * c0 * c0)
                              - Q[r + DYN_TRIAL, b])
     elif kind == TRIG_PLUGIN:
-        rule = _rule_at(trig[3])
-        for j in range(na):
-            i = agents[j]
-            deg = 0.0
-            for e in range(indptr[i], indptr[i + 1]):
-                deg += w[e]
-            _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
-            for b in range(b0, b0 + nb):
-                lv = 0.0
-                for c in range(m):
-                    v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
-                    if v > lv:
-                        lv = v
-                r = qo + PLUGIN_PARAMS * i
-                PHI[i, b] = rule(tt[b], G[0, b], tt[b] - H[o_tl + i, b], lv, Q[r, b],
-                                 Q[r + 1, b], Q[r + 2, b], Q[r + 3, b])
+        # A call, not inlined: the branch would add its body to each of the three inlined
+        # copies of this function (about 10 s of cold compile) for the triggers that use it.
+        # (Typed copies of b0 and nb: a literal would compile one more copy of the callee.)
+        _plugin_phi(tt, X, H, Q, np.int64(b0), np.int64(nb), Cm, indptr, w, dims, trig, PHI, G,
+                    agents, na)
     else:  # TRIG_CENTRAL: ||yhat - y_s||_2 >= sigma ||Lap y_s||_2 / ||Lap||_2, all agents at once
         for b in range(b0, b0 + nb):
             gap2 = 0.0
@@ -591,6 +580,33 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                 PHI[i, b] = val
 
 
+
+
+@jit()
+def _plugin_phi(tt, X, H, Q, b0, nb, Cm, indptr, w, dims, trig, PHI, G, agents, na):
+    """``trigger_phi`` of a plug-in rule (TRIG_PLUGIN): its C callback at ``trig[3]`` with the
+    time, the gap, the time since the last broadcast, ``||(Lap yhat)_i||_inf`` and the agent's
+    PLUGIN_PARAMS rows of Q."""
+    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
+    o_xs = local_offsets(n, m, p)[2]
+    o_own, o_agg, o_tl = held_offsets(N, m, d)[:3]
+    qo = trig[1]
+    rule = _rule_at(trig[3])
+    for j in range(na):
+        i = agents[j]
+        deg = 0.0
+        for e in range(indptr[i], indptr[i + 1]):
+            deg += w[e]
+        _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
+        for b in range(b0, b0 + nb):
+            lv = 0.0
+            for c in range(m):
+                v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
+                if v > lv:
+                    lv = v
+            r = qo + PLUGIN_PARAMS * i
+            PHI[i, b] = rule(tt[b], G[0, b], tt[b] - H[o_tl + i, b], lv, Q[r, b], Q[r + 1, b],
+                             Q[r + 2, b], Q[r + 3, b])
 
 
 @jit()

@@ -198,9 +198,9 @@ def test_kernel_trigger_code_is_pinned_to_its_semantics_version():
 
 # 4e555bc74972773f: the same code with non-literal one-copy arguments and two trigger checks
 # called through _phi_at instead of inlined (a shorter cold compile, the same numbers).
-# 62fb3bec2853859b: a branch for the plug-in kind (TRIG_PLUGIN) added; the built-in kinds'
+# b6b9dbb5bc41ef8b: a branch for the plug-in kind (TRIG_PLUGIN) added; the built-in kinds'
 # branches are unchanged (tests/test_codegen.py and the agreement tests pin their numbers).
-PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "62fb3bec2853859b"}}
+PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "b6b9dbb5bc41ef8b"}}
 
 
 def test_the_level_slice_scales_only_the_threshold_level_and_holds_the_point():
