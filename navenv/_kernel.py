@@ -460,6 +460,27 @@ def _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G):
 
 
 @jit(inline="always")
+def _degree(indptr, w, i):
+    """Agent i's weighted in-degree d_i, summed in link order."""
+    deg = 0.0
+    for e in range(indptr[i], indptr[i + 1]):
+        deg += w[e]
+    return deg
+
+
+@jit(inline="always")
+def _lap_hat_inf(H, i, b, deg, m, o_own, o_agg):
+    """||(Lap yhat)_i||_inf = ||d_i yhat_i - sum_j a_ij yhat_j||_inf of copy b, from the values
+    agent i holds (its own broadcast and the sum of its neighbours')."""
+    lv = 0.0
+    for c in range(m):
+        v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
+        if v > lv:
+            lv = v
+    return lv
+
+
+@jit(inline="always")
 def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agents, na):
     """PHI[i, b] = trigger function of agent i for copy b at time tt[b]; fires when >= 0.
 
@@ -507,32 +528,19 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
     elif kind == TRIG_STATE:
         for j in range(na):
             i = agents[j]
-            # ||(Lap yhat)_i||_inf = ||d_i yhat_i - sum_j a_ij yhat_j||_inf, from held values.
-            deg = 0.0
-            for e in range(indptr[i], indptr[i + 1]):
-                deg += w[e]
+            deg = _degree(indptr, w, i)
             _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
             for b in range(b0, b0 + nb):
-                lv = 0.0
-                for c in range(m):
-                    v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
-                    if v > lv:
-                        lv = v
+                lv = _lap_hat_inf(H, i, b, deg, m, o_own, o_agg)
                 thr = Q[qo + 2 * i, b] + Q[qo + 2 * i + 1, b] * lv
                 PHI[i, b] = G[0, b] - thr
     elif kind == TRIG_COMBINED:
         for j in range(na):
             i = agents[j]
-            deg = 0.0
-            for e in range(indptr[i], indptr[i + 1]):
-                deg += w[e]
+            deg = _degree(indptr, w, i)
             _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
             for b in range(b0, b0 + nb):
-                lv = 0.0
-                for c in range(m):
-                    v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
-                    if v > lv:
-                        lv = v
+                lv = _lap_hat_inf(H, i, b, deg, m, o_own, o_agg)
                 r = qo + 4 * i
                 thr = Q[r, b] + Q[r + 1, b] * math.exp(-Q[r + 2, b] * tt[b]) + Q[r + 3, b] * lv
                 PHI[i, b] = G[0, b] - thr
@@ -540,9 +548,7 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
         o_held = held_offsets(N, m, d)[4]
         for j in range(na):
             i = agents[j]
-            deg = 0.0
-            for e in range(indptr[i], indptr[i + 1]):
-                deg += w[e]
+            deg = _degree(indptr, w, i)
             for b in range(b0, b0 + nb):
                 r = qo + DYN_ROWS * i
                 e2 = 0.0
@@ -594,16 +600,10 @@ def _plugin_phi(tt, X, H, Q, b0, nb, Cm, indptr, w, dims, trig, PHI, G, agents, 
     rule = _rule_at(trig[3])
     for j in range(na):
         i = agents[j]
-        deg = 0.0
-        for e in range(indptr[i], indptr[i + 1]):
-            deg += w[e]
+        deg = _degree(indptr, w, i)
         _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
         for b in range(b0, b0 + nb):
-            lv = 0.0
-            for c in range(m):
-                v = abs(deg * H[o_own + i * m + c, b] - H[o_agg + i * m + c, b])
-                if v > lv:
-                    lv = v
+            lv = _lap_hat_inf(H, i, b, deg, m, o_own, o_agg)
             r = qo + PLUGIN_PARAMS * i
             PHI[i, b] = rule(tt[b], G[0, b], tt[b] - H[o_tl + i, b], lv, Q[r, b], Q[r + 1, b],
                              Q[r + 2, b], Q[r + 3, b])
@@ -640,9 +640,7 @@ def _dynamic_eta(X0, X1, h, H, Q, b0, nb, net, dims, qo, agents, na):
     o_own, o_held = held_offsets(N, m, d)[0], held_offsets(N, m, d)[4]
     for j in range(na):
         i = agents[j]
-        deg = 0.0
-        for e in range(indptr[i], indptr[i + 1]):
-            deg += w[e]
+        deg = _degree(indptr, w, i)
         for b in range(b0, b0 + nb):
             r = qo + DYN_ROWS * i
             eta = Q[r + DYN_ETA, b]

@@ -575,6 +575,15 @@ def plugin_rule_at(address: int):
     return lambda t, gap, since, lap, p0, p1, p2, p3: rule(t, gap, since, lap, (p0, p1, p2, p3))
 
 
+def _jitted(rule):
+    """``rule`` as a numba dispatcher (a plain Python function is jitted)."""
+    if hasattr(rule, "py_func"):
+        return rule
+    import numba
+
+    return numba.njit(rule)
+
+
 def _plugin_address(rule) -> int:
     """Compile ``rule``'s C callback once per process; its address."""
     cf = _PLUGIN_CFUNCS.get(rule)
@@ -629,11 +638,9 @@ class Plugin(Trigger):
     kind = K.TRIG_PLUGIN
 
     def __init__(self, rule, params=(), *, names=None, name: str | None = None) -> None:
-        import numba
-
         if not callable(rule):
             raise ArgumentTypeError(f"Plugin: rule must be a function, got {rule!r}")
-        self.rule = rule if hasattr(rule, "py_func") else numba.njit(rule)
+        self.rule = _jitted(rule)
         P = np.atleast_1d(np.asarray(params, dtype=np.float64))
         if P.ndim > 2 or P.shape[-1] > K.PLUGIN_PARAMS or not np.all(np.isfinite(P)):
             raise InvalidArgumentError(
@@ -861,7 +868,7 @@ def register_trigger(name: str, rule, params, *, bounds=None, overwrite: bool = 
                     f"{(lo, hi)!r}"
                 )
         bounds = {p: (float(bounds[p][0]), float(bounds[p][1])) for p in params}
-    rule = rule if hasattr(rule, "py_func") else __import__("numba").njit(rule)
+    rule = _jitted(rule)
     _plugin_address(rule)  # a rule that does not compile fails here, not at first use
 
     def factory(*values):

@@ -168,8 +168,8 @@ def trigger_code_digest() -> str:
 
     from navenv import _kernel as K
 
-    names = ("trigger_phi", "_gap_range", "_dynamic_eta", "_held_spread", "_accept_eta",
-             "_locate_and_step", "_phi_at", "_fire")
+    names = ("trigger_phi", "_gap_range", "_degree", "_lap_hat_inf", "_dynamic_eta",
+             "_held_spread", "_accept_eta", "_locate_and_step", "_phi_at", "_fire")
     parts = []
     for n in names:
         f = getattr(K, n)
@@ -200,7 +200,9 @@ def test_kernel_trigger_code_is_pinned_to_its_semantics_version():
 # called through _phi_at instead of inlined (a shorter cold compile, the same numbers).
 # b6b9dbb5bc41ef8b: a branch for the plug-in kind (TRIG_PLUGIN) added; the built-in kinds'
 # branches are unchanged (tests/test_codegen.py and the agreement tests pin their numbers).
-PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "b6b9dbb5bc41ef8b"}}
+# 74bfe4d63d0a7848: the degree and ||(Lap yhat)_i|| of three branches in two inlined helpers
+# (the same operations in the same order), which the digest now covers.
+PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "b6b9dbb5bc41ef8b", "74bfe4d63d0a7848"}}
 
 
 def test_the_level_slice_scales_only_the_threshold_level_and_holds_the_point():

@@ -1152,17 +1152,18 @@ def sweep(
             f"train.sweep: {len(trials)} trials, {len(trials) - len(todo)} already done, "
             f"{len(todo)} to run; results in {out}"
         )
-    ray_started: list[bool] = []
+    connected = started = False
     failed: list[dict] = []
     refs: dict = {}
     search: dict | None = None
 
     def run(batch: list[dict]) -> None:
         """The trials of ``batch`` without a row, as Tune trials (Ray started on first need)."""
+        nonlocal connected, started
         todo = [t for t in batch if _read_row(out, t["key"]) is None]
         cached = all((out / "references" / f"{t['reference']}.pkl").exists() for t in batch)
-        if (todo or not cached) and not ray_started:  # a finished sweep needs no Ray
-            ray_started.append(connect(address, num_cpus))
+        if (todo or not cached) and not connected:  # a finished sweep needs no Ray
+            started, connected = connect(address, num_cpus), True
         refs.update(_references(batch, out, cpus_per_trial, log))
         if todo:
             failed.extend(_run_trials(todo, refs, out, cpus_per_trial=cpus_per_trial,
@@ -1176,7 +1177,7 @@ def sweep(
             run(trials)
     finally:
         result = write_results(out, spec, trials, refs, failed, search)
-        if any(ray_started):
+        if started:
             import ray
 
             ray.shutdown()
