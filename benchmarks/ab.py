@@ -1,0 +1,123 @@
+"""``python -m benchmarks.ab --base REF``: this tree against another commit, alternated.
+
+A kernel change is judged against the code before it, on the same machine in the same hour:
+the other commit is checked out in a temporary worktree and every measurement runs in a fresh
+process of each tree in turn (A B A B ...), so a burst of load from the machine's other tenant
+hits both sides. Printed: every pair and the median of each side.
+
+- core (default): ``navenv.simulator.advance`` of the core row (paper scenario, B = 1024,
+  500 substeps, Never and Event(0.4), one and two threads), best of 8 per process, in
+  agent-substeps/s;
+- ``--compile``: the cold compile of ``simulate`` and an env step (``benchmarks.compile_times
+  --what all``'s measurement) with empty numba and step caches, in seconds of CPU.
+
+The measuring code is passed to each process as text, so it runs alike in a tree that does not
+have this file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+__all__ = ["main"]
+
+_CORE = r"""
+import json, time
+import numpy as np
+from navenv import triggers as T
+from navenv.scenarios import paper
+from navenv.simulator import advance, initial_state, set_trigger
+
+net = paper()
+N, dt, B = net.N, 1e-3, 1024
+rng = np.random.default_rng(0)
+x0 = rng.uniform(-5, 5, (B, N, net.n))
+unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
+force = np.ones((N, B), dtype=np.bool_)
+out = {}
+for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4))):
+    for threads in (1, 2):
+        best = float("inf")
+        for _ in range(8):
+            st = initial_state(net, x0, unc, trig.params(N).size)
+            set_trigger(st, trig, N)
+            advance(net, st, 0, dt, trig, force=force)
+            t0 = time.perf_counter()
+            advance(net, st, 500, dt, trig, threads=threads)
+            best = min(best, time.perf_counter() - t0)
+        out[f"{name}, {threads} thread(s)"] = N * B * 500 / best
+print(json.dumps(out))
+"""
+
+_COMPILE = r"""
+import json, time
+import numpy as np
+import navenv
+from navenv.env_core import NCSCore
+
+cpu0 = time.process_time()
+core = NCSCore(4, autoreset=False, action_mode="threshold")
+core.reset(seed=0)
+core.step(np.zeros((4, core.N)))
+navenv.simulate(navenv.scenarios.paper(), navenv.triggers.Event(0.4), np.zeros(4), 0.01)
+print(json.dumps({"cold compile, simulate and env (s of CPU)": time.process_time() - cpu0}))
+"""
+
+
+def _run(tree: Path, code: str, fresh_caches: bool) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    with tempfile.TemporaryDirectory() as numba_dir, tempfile.TemporaryDirectory() as step_dir:
+        if fresh_caches:
+            env.update(NUMBA_CACHE_DIR=numba_dir, NAVENV_CACHE_DIR=step_dir)
+        done = subprocess.run([sys.executable, "-c", code], cwd=tree, env=env, check=True,
+                              capture_output=True, text=True)  # fmt: skip
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> dict:
+    """Alternate the measurement between the base commit and this tree; print and return it."""
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.ab",
+                                 description=__doc__.split("\n\n")[0])  # fmt: skip
+    ap.add_argument("--base", required=True, metavar="REF", help="the commit to compare with")
+    ap.add_argument("--pairs", type=int, default=3, help="alternated pairs (3)")
+    ap.add_argument("--compile", action="store_true", help="measure the cold compile instead")
+    args = ap.parse_args(argv)
+    here = Path(__file__).resolve().parents[1]
+    code = _COMPILE if args.compile else _CORE
+    sides: dict[str, list[dict]] = {"base": [], "this tree": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "base"
+        subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", str(base),
+                        args.base], check=True, capture_output=True)  # fmt: skip
+        try:
+            print(f"benchmarks.ab: {args.base} in {base}; each measurement runs in a fresh "
+                  "process of each tree in turn"
+                  + ("" if args.compile else " (first, the one-off compile of both trees: "
+                     "1-3 min)"), flush=True)  # fmt: skip
+            if not args.compile:  # compile both once, outside the timings
+                _run(base, code, False)
+                _run(here, code, False)
+            for k in range(args.pairs):
+                for side, tree in (("base", base), ("this tree", here))[:: 1 if k % 2 == 0 else -1]:
+                    sides[side].append(_run(tree, code, args.compile))
+                    print(f"pair {k + 1}, {side}: " + json.dumps(sides[side][-1]), flush=True)
+        finally:
+            subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(base)],
+                           check=False, capture_output=True)  # fmt: skip
+    medians = {side: {key: statistics.median(r[key] for r in rows) for key in rows[0]}
+               for side, rows in sides.items()}  # fmt: skip
+    for key in medians["base"]:
+        a, b = medians["base"][key], medians["this tree"][key]
+        print(f"median {key}: base {a:.4g}, this tree {b:.4g} ({100 * (b / a - 1):+.1f} %)")
+    return medians
+
+
+if __name__ == "__main__":
+    main()
