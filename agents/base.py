@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from navenv.dynamics import local_layout
-from navenv.env_core import ACTION_MODES, NCSCore, ObservationLayout
+from navenv.env_core import THRESHOLD_MODES, NCSCore, ObservationLayout
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
 
 __all__ = ["Binding", "Policy", "PolicyModeError", "core_of"]
@@ -160,8 +160,8 @@ class Policy:
     name: str = "policy"
     #: True when :meth:`act` needs the privileged global state (``state=``).
     needs_state: bool = False
-    #: The action modes this policy serves.
-    modes: tuple[str, ...] = ACTION_MODES
+    #: The action modes this policy serves (``threshold_force`` only where it says so).
+    modes: tuple[str, ...] = ("threshold", "broadcast")
     #: Preferred mode when the caller leaves the choice to the policy.
     preferred_mode: str | None = None
 
@@ -208,7 +208,8 @@ class Policy:
     def act(self, obs, *, state=None) -> np.ndarray:
         """Actions (B, N) for observations ``obs`` (B, N, D) of the bound env.
 
-        float32 in ``[-1, 1]`` in threshold mode, int64 0/1 in broadcast mode."""
+        float32 in ``[-1, 1]`` in threshold mode, int64 0/1 in broadcast mode, float32
+        (B, N, 2) (threshold, force) in ``[-1, 1]`` in threshold_force mode."""
         b = self.binding
         if b is None:
             raise InvalidArgumentError(
@@ -231,7 +232,7 @@ class Policy:
                     f"state: expected ({obs.shape[0]}, {b.state_dim}), got {state.shape}"
                 )
         out = self._act(obs, state)
-        if b.action_mode == "threshold":
+        if b.action_mode in THRESHOLD_MODES:
             return np.clip(np.asarray(out, dtype=np.float32), -1.0, 1.0)
         return np.asarray(out).astype(np.int64)
 
@@ -253,7 +254,10 @@ class Policy:
                 obs[0, k] = obs_dict[a]
         state = core.state_array() if self.needs_state else None
         act = self.act(obs, state=state)[0]
-        threshold = self.binding.action_mode == "threshold"
+        mode = self.binding.action_mode
+        if mode == "threshold_force":
+            return {a: act[k].astype(np.float32) for k, a in enumerate(agents) if a in obs_dict}
+        threshold = mode == "threshold"
         return {a: (np.array([act[k]], dtype=np.float32) if threshold else int(act[k]))
                 for k, a in enumerate(agents) if a in obs_dict}  # fmt: skip
 

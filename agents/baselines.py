@@ -40,6 +40,7 @@ import numpy as np
 from agents.base import Binding, Policy, PolicyModeError
 from navenv import triggers as T
 from navenv._checks import number
+from navenv.env_core import THRESHOLD_MODES
 from navenv.errors import InvalidArgumentError
 
 __all__ = [
@@ -52,8 +53,11 @@ __all__ = [
     "Never",
     "Periodic",
     "Random",
+    "ResendTrigger",
     "StateTrigger",
     "TriggerPolicy",
+    "unacked_after",
+    "with_force",
 ]
 
 
@@ -89,8 +93,8 @@ class TriggerPolicy(Policy):
         else:
             self.params = tuple(float(p) for p in params)
             self.name = self.family + (":" + ",".join(_fmt(p) for p in params) if params else "")
-        self.modes = (("threshold", "broadcast", "native") if trigger.gap_threshold
-                      else ("broadcast", "native"))  # fmt: skip
+        self.modes = (("threshold", "broadcast", "native", "threshold_force")
+                      if trigger.gap_threshold else ("broadcast", "native"))  # fmt: skip
         self.preferred_mode = self.modes[0]
         self.native = False
 
@@ -141,10 +145,29 @@ class TriggerPolicy(Policy):
         b = self.binding
         if self.native:  # the env runs the rule; no broadcast on top of it
             return np.zeros(obs.shape[:2], dtype=np.int64)
-        if b.action_mode == "threshold":
+        if b.action_mode in THRESHOLD_MODES:
             eps = np.clip(self.thresholds(obs), b.eps_min, b.eps_max)
+            if b.action_mode == "threshold_force":  # the rule itself never forces a broadcast
+                return with_force(b.action_from_eps(eps), np.zeros(eps.shape, dtype=bool))
             return b.action_from_eps(eps)
         return self.trigger.fires(**self.signals(obs, state))
+
+
+def with_force(eps_action: np.ndarray, force: np.ndarray) -> np.ndarray:
+    """threshold_force actions (B, N, 2) from threshold actions (B, N) and where to force."""
+    return np.stack([eps_action, np.where(force, 1.0, -1.0)], axis=-1).astype(np.float32)
+
+
+def unacked_after(obs: np.ndarray, layout, timeout: float) -> np.ndarray:
+    """(B, N) bool: some neighbour has not acknowledged the agent's latest value and
+    ``timeout`` seconds have passed since it was sent (the re-sending rule at a decision
+    instant; needs the ``acked`` field, ``observe_acks=True``)."""
+    if "acked" not in layout.names:
+        raise PolicyModeError("the re-sending rule reads the acked field: make the env with "
+                              "observe_acks=True and a channel with acks")  # fmt: skip
+    missing = (obs[..., layout["acked"]] < 0.5) & (obs[..., layout["neighbour_mask"]] > 0.5)
+    since = obs[..., layout["time_since_broadcast"]][..., 0]
+    return missing.any(axis=-1) & (since >= timeout - 1e-6)
 
 
 class EventTrigger(TriggerPolicy):
@@ -165,7 +188,7 @@ class EventTrigger(TriggerPolicy):
     def _check_binding(self, b: Binding) -> None:
         super()._check_binding(b)
         eps = np.atleast_1d(self.eps)
-        if b.action_mode == "threshold" and (eps.min() < b.eps_min * (1 - 1e-9)
+        if b.action_mode in THRESHOLD_MODES and (eps.min() < b.eps_min * (1 - 1e-9)
                                              or eps.max() > b.eps_max * (1 + 1e-9)):
             raise PolicyModeError(
                 f"policy {self.name!r}: eps = {self.eps} lies outside the env's threshold range "
@@ -191,7 +214,7 @@ class DecayingTrigger(TriggerPolicy):
         super()._check_binding(b)
         lo = float(np.min(self.trigger.c0))
         hi = float(np.max(np.asarray(self.trigger.c0) + np.asarray(self.trigger.c1)))
-        if b.action_mode == "threshold" and (lo < b.eps_min or hi > b.eps_max):
+        if b.action_mode in THRESHOLD_MODES and (lo < b.eps_min or hi > b.eps_max):
             warnings.warn(
                 f"policy {self.name!r}: thresholds in [{lo:.4g}, {hi:.4g}] are clipped to the "
                 f"env's [eps_min, eps_max] = [{b.eps_min}, {b.eps_max}]",
@@ -216,7 +239,7 @@ class StateTrigger(TriggerPolicy):
 
     def _check_binding(self, b: Binding) -> None:
         super()._check_binding(b)
-        if b.action_mode == "threshold" and np.min(self.trigger.eps0) < b.eps_min:
+        if b.action_mode in THRESHOLD_MODES and np.min(self.trigger.eps0) < b.eps_min:
             warnings.warn(
                 f"policy {self.name!r}: eps0 = {self.trigger.eps0} is below eps_min = "
                 f"{b.eps_min}; thresholds are clipped to [eps_min, eps_max]",
@@ -240,7 +263,7 @@ class CombinedTrigger(TriggerPolicy):
 
     def _check_binding(self, b: Binding) -> None:
         super()._check_binding(b)
-        if b.action_mode == "threshold" and np.min(self.trigger.c0) < b.eps_min:
+        if b.action_mode in THRESHOLD_MODES and np.min(self.trigger.c0) < b.eps_min:
             warnings.warn(
                 f"policy {self.name!r}: c0 = {self.trigger.c0} is below eps_min = {b.eps_min}; "
                 "thresholds are clipped to [eps_min, eps_max]",
@@ -264,6 +287,23 @@ class DynamicTrigger(TriggerPolicy):
     def _mode_hint(self, mode: str) -> str:
         return (f": make the env with action_mode='broadcast', trigger={self.trigger!r} "
                 "(train.evaluate does this for POLICY@native)")
+
+
+class ResendTrigger(TriggerPolicy):
+    """The event rule that re-sends a value not acknowledged within ``timeout``
+    (``navenv.triggers.Resend``). Native only: it reads the acknowledgements of a channel with
+    acks, which arrive inside the substep."""
+
+    family = "resend"
+
+    def __init__(self, eps, timeout) -> None:
+        super().__init__(T.Resend(eps, timeout))
+        self.modes = ("native",)
+        self.preferred_mode = "native"
+
+    def _mode_hint(self, mode: str) -> str:
+        return (f": make the env with action_mode='broadcast', trigger={self.trigger!r} and a "
+                "channel with acks (train.evaluate does this for POLICY@native)")
 
 
 class Periodic(TriggerPolicy):

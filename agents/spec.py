@@ -12,6 +12,9 @@ Grammar (numbers in Python float syntax)::
     dynamic:C0,SIGMA,THETA,BETA,DELTA,ETA0
                               DynamicTrigger(...)              Yi et al. (2019) dynamic trigger
                                                                with offset C0 (native only)
+    resend:EPS,TIMEOUT        ResendTrigger(EPS, TIMEOUT)      event rule that re-sends a value
+                                                               unacknowledged after TIMEOUT s
+                                                               (a channel with acks; native)
     periodic:T                Periodic(T)                      broadcast every T seconds
     centralized:SIGMA         Centralized(SIGMA)               Dimarogonas-Johansson (global state)
     always                    Always()                         every decision instant
@@ -66,6 +69,7 @@ from agents.baselines import (
     Never,
     Periodic,
     Random,
+    ResendTrigger,
     StateTrigger,
     TriggerPolicy,
 )
@@ -83,6 +87,7 @@ ANALYTIC_FAMILIES = {
     "state": (StateTrigger, 2),
     "combined": (CombinedTrigger, 4),
     "dynamic": (DynamicTrigger, 6),
+    "resend": (ResendTrigger, 2),
     "periodic": (Periodic, 1),
     "centralized": (Centralized, 1),
     "random": (Random, 1),

@@ -18,7 +18,7 @@ import numpy as np
 from agents.base import Binding, Policy, PolicyModeError
 from navenv.errors import InvalidArgumentError
 
-__all__ = ["FORMAT", "Residual", "TorchPolicy", "build_actor", "normalise"]
+__all__ = ["FORMAT", "Residual", "TorchPolicy", "build_actor", "forced", "normalise"]
 
 FORMAT = 1
 #: Normalised observations are clipped to this magnitude (as SB3's VecNormalize does).
@@ -70,6 +70,21 @@ class Residual:
         b = self.policy.binding
         eps = self.policy.thresholds(obs) * np.exp(self.scale * np.asarray(a, dtype=np.float64))
         return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
+
+
+#: How far the learned force correction can move the base decision (+-1): past it, the
+#: correction overrules the re-sending rule.
+FORCE_SCALE = 2.0
+
+
+def forced(obs: np.ndarray, layout, timeout: float, a: np.ndarray) -> np.ndarray:
+    """(B, N) bool: the re-sending rule's decision at the decision instant
+    (``agents.baselines.unacked_after``) as +-1, plus ``FORCE_SCALE * tanh(a)``, above 0. With
+    ``a = 0`` it is the rule itself."""
+    from agents.baselines import unacked_after
+
+    base = np.where(unacked_after(obs, layout, timeout), 1.0, -1.0)
+    return base + FORCE_SCALE * np.tanh(a) > 0.0
 
 
 def load_policy_file(path, who: str) -> dict:
@@ -129,7 +144,9 @@ class TorchPolicy(Policy):
         self.mode = checkpoint["action_mode"]
         self.modes = (self.mode,)
         self.preferred_mode = self.mode
-        out = 2 if self.mode == "broadcast" else 1
+        out = 1 if self.mode == "threshold" else 2
+        force = checkpoint.get("force")
+        self.force_timeout = None if force is None else float(force["timeout"])
         self.actor = build_actor(self.obs_dim, checkpoint["hidden"], out)
         self.actor.load_state_dict(checkpoint["actor"])
         self.actor.eval()
@@ -194,6 +211,15 @@ class TorchPolicy(Policy):
                 return (out[:, 1] > out[:, 0]).astype(np.int64).reshape(B, N)
             p1 = 1.0 / (1.0 + np.exp(out[:, 0] - out[:, 1]))
             return (self._rng.random(B * N) < p1).astype(np.int64).reshape(B, N)
+        if self.mode == "threshold_force":
+            from agents.baselines import with_force
+
+            if self.residual is None or not self.squash:
+                raise InvalidArgumentError(f"policy {self.name!r}: a threshold_force policy "
+                                           "needs a residual base and squashed outputs")
+            eps = self.residual.env_action(obs, np.tanh(out[:, 0]).reshape(B, N))
+            push = forced(obs, self.binding.layout, self.force_timeout, out[:, 1].reshape(B, N))
+            return with_force(eps, push)
         a = out[:, 0]
         if not self.deterministic:
             a = a + np.exp(self.log_std) * self._rng.standard_normal(a.shape)

@@ -11,10 +11,11 @@ Layout (rows x copies), N agents with n states, m outputs/inputs, p controller s
 ``X``: continuous state, agent-major: agent ``i`` owns rows ``i d .. i d + d - 1`` holding its
     stacked state ``[x_id | z_id | x_s | z_s | xhat | zeta | eta | x]`` (ideal model, navigator,
     DOB predictor and filter states, real plant; ``local_offsets``).
-``H``: discrete state ``[own (N m) | agg (N m) | tlast (N) | cvec (N d) | held (E m)]``
-    (``held_offsets``): the value each agent sent last, the weighted sum of held neighbour values
-    per receiver, the last broadcast time, each agent's constant input from those values, and
-    the value held on each directed link.
+``H``: discrete state ``[own (N m) | agg (N m) | tlast (N) | cvec (N d) | held (E m) |
+    acked (N)]`` (``held_offsets``, ``acked_row``): the value each agent sent last, the weighted
+    sum of held neighbour values per receiver, the last broadcast time, each agent's constant
+    input from those values, the value held on each directed link, and (a channel with
+    acknowledgements) when the agent's latest value will be acknowledged on all its out-links.
 ``Q``: per-copy parameters: the trigger's rows first (its parameters per agent, and the dynamic
     trigger's internal variable), then the uncertainty's draws.
 ``CF``, ``CI``: the channel's per-copy state (``channel_offsets``), zero rows for the ideal
@@ -132,6 +133,9 @@ TRIG_COMBINED = 6
 TRIG_DYNAMIC = 7
 TRIG_PLUGIN = 8  # a compiled rule called through its C address (trig[3])
 PLUGIN_PARAMS = 4  # rows of Q per agent for TRIG_PLUGIN
+# The event rule with re-sending: rows eps, timeout per agent; it reads the acknowledgements.
+TRIG_RESEND = 9
+RESEND_ROWS = 2
 
 # Rows of Q per agent for TRIG_DYNAMIC: the parameters c0, sigma, theta, beta, delta, eta0, then
 # the internal variable eta at the start of the current piece and at the end of the piece being
@@ -166,6 +170,8 @@ CH_UNIFORM = 1
 CH_EXPONENTIAL = 2
 CH_BERNOULLI = 3
 CH_GILBERT = 4
+# Acknowledgements draw from streams of their own: component s uses ACK_STREAM + 2 s (+ 1).
+ACK_STREAM = 1 << 20
 
 # nb = 1 (np.int64(b0), np.int64(-1) likewise) in calls of compiled helpers: numba compiles a
 # callee once per literal argument value, so a literal at one call site compiled one more copy of
@@ -211,6 +217,14 @@ def held_offsets(N, m, d):
     o_cv = o_tl + N
     o_held = o_cv + N * d
     return o_own, o_agg, o_tl, o_cv, o_held
+
+
+@jit()
+def acked_row(N, m, d, E):
+    """First row of H's ``acked`` block: per agent, the instant at which an acknowledgement of
+    its latest value has reached it from every out-link (inf: not yet, or lost; 0 without
+    acknowledgements, so that nothing waits for one)."""
+    return held_offsets(N, m, d)[4] + E * m
 
 
 @jit(inline="always")
@@ -566,6 +580,9 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
         # (Typed copies of b0 and nb: a literal would compile one more copy of the callee.)
         _plugin_phi(tt, X, H, Q, np.int64(b0), np.int64(nb), Cm, indptr, w, dims, trig, PHI, G,
                     agents, na)
+    elif kind == TRIG_RESEND:
+        # A call, not inlined, as the plug-in's (one body, not three inlined copies).
+        _resend_phi(tt, X, H, Q, np.int64(b0), np.int64(nb), Cm, dims, trig, PHI, G, agents, na)
     else:  # TRIG_CENTRAL: ||yhat - y_s||_2 >= sigma ||Lap y_s||_2 / ||Lap||_2, all agents at once
         for b in range(b0, b0 + nb):
             gap2 = 0.0
@@ -586,6 +603,31 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                 PHI[i, b] = val
 
 
+
+
+@jit()
+def _resend_phi(tt, X, H, Q, b0, nb, Cm, dims, trig, PHI, G, agents, na):
+    """``trigger_phi`` of TRIG_RESEND: the event rule ``||y_s - yhat||_inf >= eps``, or the
+    timeout: the latest broadcast not acknowledged on every out-link by ``tlast + timeout``
+    re-sends it at that instant. The ack instant is known once the packet is delivered, and
+    deliveries split the substep, so phi is the larger of two functions linear or smooth in
+    time on every piece."""
+    N, n, m, p, d, E = dims[0], dims[1], dims[2], dims[3], dims[5], dims[4]
+    o_xs = local_offsets(n, m, p)[2]
+    o_tl = held_offsets(N, m, d)[2]
+    o_ak = acked_row(N, m, d, E)
+    qo = trig[1]
+    for j in range(na):
+        i = agents[j]
+        _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
+        for b in range(b0, b0 + nb):
+            phi = G[0, b] - Q[qo + RESEND_ROWS * i, b]
+            due = H[o_tl + i, b] + Q[qo + RESEND_ROWS * i + 1, b]
+            if H[o_ak + i, b] > due:
+                late = tt[b] - due
+                if late > phi:
+                    phi = late
+            PHI[i, b] = phi
 
 
 @jit()
@@ -698,16 +740,21 @@ def channel_offsets(E, cap, m):
     """Rows of the channel state.
 
     ``CF``: values in flight (E cap m), their arrival times (E cap) and send times (E cap), the
-    send time of each link's held value (E), the next arrival of the copy (1).
+    send time of each link's held value (E), the next arrival of the copy (1), and when the
+    acknowledgement of the link's latest packet reaches its sender (E; inf: not yet scheduled,
+    or lost).
     ``CI``: the copy's seed (1), ring-buffer head (E) and length (E) per link, packets sent (E),
-    Gilbert-Elliott state (E), delivered (E), lost (E), dropped as overtaken or overflowed (E).
+    Gilbert-Elliott state (E), delivered (E), lost (E), dropped as overtaken or overflowed (E),
+    then for the acknowledgements: the reverse link's Gilbert-Elliott state (E), acks sent (E)
+    and acks lost (E), counted on the link of the packet they acknowledge.
     """
     o_qv = 0
     o_qa = E * cap * m
     o_qs = o_qa + E * cap
     o_hs = o_qs + E * cap
     o_tn = o_hs + E
-    n_f = o_tn + 1
+    o_ak = o_tn + 1
+    n_f = o_ak + E
     i_hd = 1
     i_ln = i_hd + E
     i_ct = i_ln + E
@@ -715,8 +762,12 @@ def channel_offsets(E, cap, m):
     i_dv = i_gs + E
     i_ls = i_dv + E
     i_dr = i_ls + E
-    n_i = i_dr + E
-    return o_qv, o_qa, o_qs, o_hs, o_tn, n_f, i_hd, i_ln, i_ct, i_gs, i_dv, i_ls, i_dr, n_i
+    i_ag = i_dr + E
+    i_as = i_ag + E
+    i_al = i_as + E
+    n_i = i_al + E
+    return (o_qv, o_qa, o_qs, o_hs, o_tn, n_f, i_hd, i_ln, i_ct, i_gs, i_dv, i_ls, i_dr, n_i,
+            o_ak, i_ag, i_as, i_al)
 
 
 @jit(inline="always")
@@ -740,17 +791,11 @@ def channel_uniform(seed, e, k, stream):
 
 
 @jit()
-def _transmit(e, i, b, t, H, dims, chan, CF, CI):
-    """Send agent i's value on link e through the channel: 0 = arrives now, 1 = lost,
-    2 = queued for a later arrival."""
-    cterms, cpar, ccap = chan
-    N, m, E, d = dims[0], dims[2], dims[4], dims[5]
-    cap = ccap[0]
-    co = channel_offsets(E, cap, m)
-    o_qv, o_qa, o_qs, o_tn = co[0], co[1], co[2], co[4]
-    i_hd, i_ln, i_ct, i_gs, i_ls, i_dr = co[6], co[7], co[8], co[9], co[11], co[12]
-    k = CI[i_ct + e, b]
-    CI[i_ct + e, b] = k + 1
+def _draw(e, k, stream0, gs_row, b, chan, CI):
+    """Loss and delay of packet k on link e: the channel's components in order, each drawing
+    from streams ``stream0 + 2 s`` and ``+ 1`` (a Gilbert-Elliott chain's state in row
+    ``gs_row + e`` of CI). Returns (lost, delay)."""
+    cterms, cpar = chan[0], chan[1]
     seed = CI[0, b]
     delay = 0.0
     lost = False
@@ -761,26 +806,42 @@ def _transmit(e, i, b, t, H, dims, chan, CF, CI):
             delay += cpar[r, e]
         elif code == CH_UNIFORM:
             lo = cpar[r, e]
-            delay += lo + (cpar[r + 1, e] - lo) * channel_uniform(seed, e, k, 2 * s)
+            delay += lo + (cpar[r + 1, e] - lo) * channel_uniform(seed, e, k, stream0 + 2 * s)
         elif code == CH_EXPONENTIAL:
             # Inverse CDF of an exponential of mean cpar[r] truncated to [0, cpar[r + 1]].
             mean = cpar[r, e]
-            u = channel_uniform(seed, e, k, 2 * s)
+            u = channel_uniform(seed, e, k, stream0 + 2 * s)
             delay += -mean * math.log1p(-u * -math.expm1(-cpar[r + 1, e] / mean))
         elif code == CH_BERNOULLI:
-            if channel_uniform(seed, e, k, 2 * s) < cpar[r, e]:
+            if channel_uniform(seed, e, k, stream0 + 2 * s) < cpar[r, e]:
                 lost = True
         else:  # CH_GILBERT: the link's chain moves once per packet, then the packet is judged
-            st = CI[i_gs + e, b]
-            u = channel_uniform(seed, e, k, 2 * s)
+            st = CI[gs_row + e, b]
+            u = channel_uniform(seed, e, k, stream0 + 2 * s)
             if st == 0:
                 if u < cpar[r, e]:
                     st = 1
             elif u < cpar[r + 1, e]:
                 st = 0
-            CI[i_gs + e, b] = st
-            if channel_uniform(seed, e, k, 2 * s + 1) < cpar[r + 2 + st, e]:
+            CI[gs_row + e, b] = st
+            if channel_uniform(seed, e, k, stream0 + 2 * s + 1) < cpar[r + 2 + st, e]:
                 lost = True
+    return lost, delay
+
+
+@jit()
+def _transmit(e, i, b, t, H, dims, chan, CF, CI):
+    """Send agent i's value on link e through the channel: 0 = arrives now, 1 = lost,
+    2 = queued for a later arrival."""
+    ccap = chan[2]
+    N, m, E, d = dims[0], dims[2], dims[4], dims[5]
+    cap = ccap[0]
+    co = channel_offsets(E, cap, m)
+    o_qv, o_qa, o_qs, o_tn = co[0], co[1], co[2], co[4]
+    i_hd, i_ln, i_ct, i_gs, i_ls, i_dr = co[6], co[7], co[8], co[9], co[11], co[12]
+    k = CI[i_ct + e, b]
+    CI[i_ct + e, b] = k + 1
+    lost, delay = _draw(e, k, 0, i_gs, b, chan, CI)
     if lost:
         CI[i_ls + e, b] += 1
         return 1
@@ -810,6 +871,39 @@ def _transmit(e, i, b, t, H, dims, chan, CF, CI):
     if t_arr < CF[o_tn, b]:
         CF[o_tn, b] = t_arr
     return 2
+
+
+@jit()
+def _ack(e, b, t, latest, H, net, dims, chan, CF, CI):
+    """The receiver of link e acknowledges, at time t, a packet it got: the ack travels on the
+    reverse link (``chan[2][2 + e]``) with that link's delay and loss, drawn from streams of its
+    own. Only the ack of the link's latest packet (``latest``) can mark the sender's value
+    acknowledged; every ack is counted."""
+    E, m = dims[4], dims[2]
+    co = channel_offsets(E, chan[2][0], m)
+    o_ak, i_ag, i_as, i_al = co[14], co[15], co[16], co[17]
+    k = CI[i_as + e, b]
+    CI[i_as + e, b] = k + 1
+    lost, delay = _draw(chan[2][2 + e], k, ACK_STREAM, i_ag, b, chan, CI)
+    if lost:
+        CI[i_al + e, b] += 1
+    elif latest:
+        CF[o_ak + e, b] = t + delay
+        _acked_all(net[10][e], b, H, net, dims, chan, CF)
+
+
+@jit()
+def _acked_all(i, b, H, net, dims, chan, CF):
+    # H's acked row of agent i: the latest of its out-links' acknowledgement instants.
+    out_ptr, out_link = net[12], net[13]
+    N, m, E, d = dims[0], dims[2], dims[4], dims[5]
+    o_ak = channel_offsets(E, chan[2][0], m)[14]
+    last = 0.0
+    for q in range(out_ptr[i], out_ptr[i + 1]):
+        v = CF[o_ak + out_link[q], b]
+        if v > last:
+            last = v
+    H[acked_row(N, m, d, E) + i, b] = last
 
 
 @jit()
@@ -843,11 +937,17 @@ def broadcast(i, b, t, X, H, net, dims, chan, CF, CI, ev, ev_count):
     _refresh_constant(i, b, H, net, dims)
     channel = CF.shape[0] > 0
     co = channel_offsets(dims[4], chan[2][0], m)
+    acks = channel and chan[2][1] != 0 and t > 0.0
     for q in range(out_ptr[i], out_ptr[i + 1]):
         e = out_link[q]
         if channel:
             if t > 0.0:
-                if _transmit(e, i, b, t, H, dims, chan, CF, CI) != 0:
+                if acks:
+                    CF[co[14] + e, b] = math.inf
+                sent = _transmit(e, i, b, t, H, dims, chan, CF, CI)
+                if sent == 0 and acks:
+                    _ack(e, b, t, True, H, net, dims, chan, CF, CI)
+                if sent != 0:
                     continue
             else:
                 CI[co[8] + e, b] += 1
@@ -858,6 +958,8 @@ def broadcast(i, b, t, X, H, net, dims, chan, CF, CI, ev, ev_count):
         for c in range(m):
             H[o_held + e * m + c, b] = H[o_own + i * m + c, b]
         _resum(_receiver(indptr, e, N), b, H, net, dims)
+    if acks:
+        _acked_all(i, b, H, net, dims, chan, CF)
 
 
 @jit()
@@ -873,7 +975,8 @@ def deliver_due(b, t, H, net, dims, chan, CF, CI, ev, ev_count):
         return
     indptr, src = net[9], net[10]
     N, d = dims[0], dims[5]
-    o_held = held_offsets(N, m, d)[4]
+    o_tl, o_held = held_offsets(N, m, d)[2], held_offsets(N, m, d)[4]
+    acks = chan[2][1] != 0
     tnext = math.inf
     for e in range(E):
         hd = CI[i_hd + e, b]
@@ -884,6 +987,10 @@ def deliver_due(b, t, H, net, dims, chan, CF, CI, ev, ev_count):
             _record_event(ev, ev_count, CF[o_qa + e * cap + hd, b], src[e], b, e,
                           CF[o_qs + e * cap + hd, b], CF, o_qv + (e * cap + hd) * m)
             CI[i_dv + e, b] += 1
+            if acks:
+                # The latest packet of the link carries the sender's last broadcast time.
+                _ack(e, b, CF[o_qa + e * cap + hd, b], CF[o_qs + e * cap + hd, b]
+                     == H[o_tl + src[e], b], H, net, dims, chan, CF, CI)
             hd = (hd + 1) % cap
             ln -= 1
         CI[i_hd + e, b] = hd

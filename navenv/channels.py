@@ -24,7 +24,15 @@ Registered names (``make_channel``, the evaluation tool's ``--channel``, the env
     exp_delay:MEAN,MAX           ExponentialDelay(MEAN, MAX)  exponential truncated at MAX
     bernoulli:P                  BernoulliLoss(P)        each packet lost with probability P
     gilbert:PGB,PBG[,LG,LB]      GilbertElliott(...)     bursty loss (two-state Markov chain)
-    A+B                          A + B                   e.g. delay:0.05+bernoulli:0.1
+    acks                         Acks()                  receivers acknowledge every packet
+    A+B                          A + B                   e.g. delay:0.05+bernoulli:0.1+acks
+
+With :class:`Acks` in the sum, the receiver of every delivered packet sends an acknowledgement
+back on the reverse link, with that link's delay and loss drawn from random streams of their
+own (so the data packets' draws, and every run without acks, are unchanged). A sender's value
+counts as acknowledged on a link once the ack of its *latest* packet there has arrived; the env
+observes it (``observe_acks``), the re-sending trigger ``triggers.Resend`` acts on it, and acks
+cost nothing but are counted.
 
 The delay-tolerant trigger ``Event(eps, eps_low=...)`` fires at ``eps_low``: while a packet
 travels, the receivers' gap grows from at most ``eps_low`` at a rate at most ``v`` (the largest
@@ -46,6 +54,7 @@ from navenv._checks import number
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError, UnknownNameError
 
 __all__ = [
+    "Acks",
     "BernoulliLoss",
     "Channel",
     "Delay",
@@ -153,19 +162,37 @@ class Channel:
 
     #: (kernel code, parameters) of each component, in order.
     parts: tuple = ()
+    #: True when receivers acknowledge packets (an :class:`Acks` in the sum).
+    acks: bool = False
 
     def __add__(self, other: Channel) -> Channel:
         if not isinstance(other, Channel):
             return NotImplemented
         combined = Channel()
         combined.parts = self.parts + other.parts
+        combined.acks = self.acks or other.acks
         combined._names = self._label() + other._label()
         return combined
 
     def _label(self) -> tuple[str, ...]:
         if hasattr(self, "_names"):
             return self._names
-        return (repr(self),) if self.parts else ()
+        return (repr(self),) if self.parts or self.acks else ()
+
+    def reverse_links(self, network) -> np.ndarray:
+        """Index of link ``i -> j`` for every link ``j -> i`` (E,): where acknowledgements
+        travel. Every link needs its reverse."""
+        index = {link: k for k, link in enumerate(links(network))}
+        out = np.empty(len(index), dtype=np.int64)
+        for (s, r), k in index.items():
+            if (r, s) not in index:
+                raise InvalidArgumentError(
+                    f"channel: acknowledgements travel on the reverse link, but link {(s, r)} "
+                    f"has no reverse {(r, s)}; use an undirected graph, or a channel without "
+                    "Acks()"
+                )
+            out[k] = index[(r, s)]
+        return out
 
     @property
     def max_delay(self) -> float:
@@ -227,6 +254,16 @@ class Ideal(Channel):
 
     def __repr__(self) -> str:
         return "Ideal()"
+
+
+class Acks(Channel):
+    """Receivers acknowledge every packet they get, on the reverse link (``+ Acks()`` to a
+    channel; the ack's delay and loss are that link's, drawn independently)."""
+
+    acks = True
+
+    def __repr__(self) -> str:
+        return "Acks()"
 
 
 class Delay(Channel):
@@ -309,6 +346,7 @@ class GilbertElliott(Channel):
 
 _REGISTRY: dict[str, tuple[Callable[..., Channel], tuple[int, int]]] = {
     "ideal": (Ideal, (0, 0)),
+    "acks": (Acks, (0, 0)),
     "delay": (Delay, (1, 1)),
     "uniform_delay": (UniformDelay, (2, 2)),
     "exp_delay": (ExponentialDelay, (2, 2)),

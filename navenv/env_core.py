@@ -50,9 +50,12 @@ from navenv.simulator import (
 )
 from navenv.triggers import Event, Never, Trigger, make_trigger
 
-__all__ = ["ACTION_MODES", "CHANNEL_INFO_KEYS", "NCSConfig", "NCSCore", "ObservationLayout"]
+__all__ = ["ACK_INFO_KEYS", "ACTION_MODES", "CHANNEL_INFO_KEYS", "THRESHOLD_MODES", "NCSConfig",
+           "NCSCore", "ObservationLayout"]
 
-ACTION_MODES = ("threshold", "broadcast")
+ACTION_MODES = ("threshold", "broadcast", "threshold_force")
+#: The modes whose first action component is the event threshold.
+THRESHOLD_MODES = ("threshold", "threshold_force")
 #: The per-step error term of the reward is clipped here, which bounds the worst step cost.
 ERROR_CAP = 100.0
 #: In the reward an agent's broadcasts in one step count up to this many per substep (the event
@@ -80,11 +83,11 @@ class ObservationLayout:
 
     @classmethod
     def build(cls, m: int, max_deg: int, observe_real: bool, observe_age: bool = False,
-              observe_comm_cost: bool = False) -> ObservationLayout:
+              observe_comm_cost: bool = False, observe_acks: bool = False) -> ObservationLayout:
         """The layout of an agent's observation for m outputs, ``max_deg`` neighbour slots and
         the optional fields (``navenv.observation.FIELDS``, in its order)."""
         options = {"observe_real": observe_real, "observe_age": observe_age,
-                   "observe_comm_cost": observe_comm_cost}  # fmt: skip
+                   "observe_comm_cost": observe_comm_cost, "observe_acks": observe_acks}
         fields = [(f.name, field_size(f, m, max_deg)) for f in FIELDS
                   if f.option is None or options[f.option]]  # fmt: skip
         slices, start = {}, 0
@@ -123,6 +126,8 @@ class NCSConfig:
     #: Broadcast mode's base trigger: it runs inside the integrator (events located in the
     #: substep), and an action 1 adds a broadcast at the decision instant. Never by default.
     trigger: Trigger = field(default_factory=Never)
+    #: The ``acked`` field (a channel with acknowledgements).
+    observe_acks: bool = False
 
     @property
     def horizon(self) -> float:
@@ -134,7 +139,7 @@ class NCSConfig:
         "uncertainty", "omega", "decision_period", "substep", "horizon", "max_cycles",
         "action_mode", "eps_min", "eps_max", "comm_cost", "error_weight", "reward_scope",
         "observe_real", "x0_low", "x0_high", "x0_sampler", "divergence_bound", "channel",
-        "observe_age", "trigger", "observe_comm_cost",
+        "observe_age", "trigger", "observe_comm_cost", "observe_acks",
     )  # fmt: skip
 
     @classmethod
@@ -190,7 +195,7 @@ class NCSConfig:
             )
         comm_cost, comm_range = _comm_cost(kw.get("comm_cost", DEFAULT_COMM_COST))
         trigger = make_trigger(kw.get("trigger"))
-        if mode == "threshold" and not isinstance(trigger, Never):
+        if mode in THRESHOLD_MODES and not isinstance(trigger, Never):
             raise InvalidArgumentError(
                 f"trigger: a base trigger ({trigger!r}) runs in broadcast mode, where an action 1 "
                 "adds a broadcast to it; in threshold mode the action is the threshold itself. "
@@ -198,6 +203,14 @@ class NCSConfig:
             )
         trigger.check(network)
         trigger.sample_every(dt)
+        channel = make_channel(kw.get("channel"))
+        trigger.check_channel(channel)
+        observe_acks = bool(kw.get("observe_acks", False))
+        if observe_acks and (channel is None or not channel.acks):
+            raise InvalidArgumentError(
+                f"observe_acks: needs a channel with acknowledgements, got channel={channel!r}; "
+                "add Acks() (channel='delay:0.05+bernoulli:0.3+acks')"
+            )
         sampler = kw.get("x0_sampler")
         if sampler is not None and not callable(sampler):
             raise ArgumentTypeError(
@@ -209,7 +222,7 @@ class NCSConfig:
             comm_cost=comm_cost, comm_cost_range=comm_range,
             error_weight=number(kw.get("error_weight", 1.0), "error_weight", allow_zero=True),
             reward_scope=scope, observe_real=bool(kw.get("observe_real", False)),
-            channel=make_channel(kw.get("channel")),
+            channel=channel, observe_acks=observe_acks,
             observe_age=bool(kw.get("observe_age", False)),
             observe_comm_cost=bool(kw.get("observe_comm_cost", False)),
             x0_low=x0_low, x0_high=x0_high, x0_sampler=sampler,
@@ -256,6 +269,8 @@ _INFO_ROWS = {
 }
 #: The keys :meth:`NCSCore.channel_infos` adds to the step infos under a channel.
 CHANNEL_INFO_KEYS = ("packets_sent", "packets_delivered", "packets_lost", "held_age_mean")
+#: ... and these with acknowledgements (``navenv.channels.Acks``).
+ACK_INFO_KEYS = ("acks_sent", "acks_lost")
 #: Booleans are broadcast decisions: as thresholds they would silently mean 0 and 1.
 _BOOL_THRESHOLD = ("actions: booleans are broadcast decisions, not thresholds; in threshold mode "
                    "give numbers in [-1, 1], or make the env with action_mode='broadcast'")
@@ -406,7 +421,8 @@ class NCSCore:
         g = net.graph
         self.max_deg = max(1, g.max_in_neighbours)
         self.layout = ObservationLayout.build(self.m, self.max_deg, self.cfg.observe_real,
-                                              self.cfg.observe_age, self.cfg.observe_comm_cost)
+                                              self.cfg.observe_age, self.cfg.observe_comm_cost,
+                                              self.cfg.observe_acks)
         self._lay = local_layout(self.n, self.m, self.p)
         self._d = self._lay["size"].stop
         # Padded in-neighbour link table (N, max_deg) and its mask.
@@ -414,12 +430,18 @@ class NCSCore:
         self._nb_mask = (np.arange(self.max_deg)[None, :] < counts[:, None])
         self._nb_link = np.where(self._nb_mask, g.indptr[:-1, None] + np.arange(self.max_deg), 0)
         self._link_src = np.asarray(g.src, dtype=np.int64)
+        channel = self.cfg.channel
+        #: The link each in-neighbour slot's acknowledgements answer (the agent's out-link to
+        #: that neighbour), with acks.
+        self._ack_link = (channel.reverse_links(net)[self._nb_link]
+                          if channel is not None and channel.acks else None)  # fmt: skip
         # Closed neighbourhoods (self included) for the neighbourhood reward.
         adj = (g.adjacency() != 0).astype(np.float64) + np.eye(self.N)
         self._hood = adj / adj.sum(axis=1, keepdims=True)
         self._C = np.stack([mdl.C for mdl in net.models])
         self._alg = net.matrices
-        self._trigger = Event(1.0) if self.cfg.action_mode == "threshold" else self.cfg.trigger
+        self._trigger = (Event(1.0) if self.cfg.action_mode in THRESHOLD_MODES
+                         else self.cfg.trigger)  # fmt: skip
         self._trig_rows = self._trigger.params(self.N).size
         # The base trigger's rows of Q for every copy, written at each reset (broadcast mode).
         self._trigger_q = np.repeat(self._trigger.params(self.N).reshape(-1, 1), self.B, axis=1)
@@ -457,7 +479,7 @@ class NCSCore:
         ip[EK.I_MAX_CYCLES] = cfg.max_cycles
         ip[EK.I_BCAST_CAP] = BROADCAST_CAP_PER_SUBSTEP * cfg.substeps_per_decision
         ip[EK.I_TEAM] = cfg.reward_scope == "team"
-        ip[EK.I_THRESHOLD] = cfg.action_mode == "threshold"
+        ip[EK.I_THRESHOLD] = cfg.action_mode in THRESHOLD_MODES
         ip[EK.I_ST_DIVERGED], ip[EK.I_ST_FINISHED] = K.ST_DIVERGED, _ST_FINISHED
         for k, name in enumerate(EK.LAY_NAMES):
             ip[EK.I_LAY + k] = L[name].start if name in L.slices else -1
@@ -498,8 +520,10 @@ class NCSCore:
     @property
     def state_dim(self) -> int:
         """Length of the global state vector (:meth:`state_array`)."""
-        links = self.network.graph.num_links if self.cfg.channel is not None else 0
-        return (self.N * self._d + 2 * self.N * self.m + 1 + links * (self.m + 1)
+        channel = self.cfg.channel
+        links = self.network.graph.num_links if channel is not None else 0
+        acks = links if channel is not None and channel.acks else 0
+        return (self.N * self._d + 2 * self.N * self.m + 1 + links * (self.m + 1) + acks
                 + int(self.cfg.observe_comm_cost))
 
     def eps_from_action(self, a: np.ndarray) -> np.ndarray:
@@ -727,19 +751,26 @@ class NCSCore:
     def info_keys(self) -> tuple[str, ...]:
         """The keys of every step's (and reset's) infos, in order: the arrays of
         ``finish_step``, then :data:`CHANNEL_INFO_KEYS` under a channel."""
-        return tuple(_INFO_ROWS) + (CHANNEL_INFO_KEYS if self.cfg.channel is not None else ())
+        channel = self.cfg.channel
+        if channel is None:
+            return tuple(_INFO_ROWS)
+        return tuple(_INFO_ROWS) + CHANNEL_INFO_KEYS + (ACK_INFO_KEYS if channel.acks else ())
 
     def channel_infos(self) -> dict:
         """Per agent (B, N), under a channel: its packets sent, delivered and lost this episode
-        (over its out-links, the t = 0 ones included), and the mean age of the values it holds."""
+        (over its out-links, the t = 0 ones included), the mean age of the values it holds,
+        and with acks the acknowledgements of its packets sent and lost (they cost nothing)."""
         st = self.state
         if st.chan is None:
             return {}
         rows = channel_rows(st, self.network)
         src = self._link_src
         out = {}
-        for key, name in (("packets_sent", "count"), ("packets_delivered", "delivered"),
-                          ("packets_lost", "lost")):
+        counted = [("packets_sent", "count"), ("packets_delivered", "delivered"),
+                   ("packets_lost", "lost")]
+        if self._ack_link is not None:
+            counted += [("acks_sent", "acks_sent"), ("acks_lost", "acks_lost")]
+        for key, name in counted:
             per_link = st.CI[rows.ints(name)]  # (E, B)
             acc = np.zeros((self.N, self.B), dtype=np.int64)
             np.add.at(acc, src, per_link)
@@ -747,7 +778,22 @@ class NCSCore:
         age = self._ages()  # (B, N, max_deg)
         deg = np.maximum(self._nb_mask.sum(axis=1), 1)
         out["held_age_mean"] = (age * self._nb_mask).sum(axis=2) / deg
+        # The held age's key before the acks', as info_keys orders them.
+        if self._ack_link is not None:
+            out = {k: out[k] for k in (*CHANNEL_INFO_KEYS, *ACK_INFO_KEYS)}
         return out
+
+    def _acked_links(self) -> np.ndarray:
+        """(E, B) bool: the latest packet on each link acknowledged by now (with acks)."""
+        st = self.state
+        t = st.kstep * self.cfg.substep
+        return st.CF[channel_rows(st, self.network).floats("ack_at")] <= t[None, :]
+
+    def _acked(self) -> np.ndarray:
+        """(B, N, max_deg): 1 where the in-neighbour of the slot has acknowledged the agent's
+        latest value (0 padding)."""
+        acked = self._acked_links()[self._ack_link] * self._nb_mask[:, :, None]
+        return np.moveaxis(acked, -1, 0)
 
     def _ages(self) -> np.ndarray:
         """(B, N, max_deg): seconds since each held in-neighbour value was sent (0 padding)."""
@@ -769,6 +815,7 @@ class NCSCore:
         return {
             "age": self._ages,
             "comm_cost": lambda: np.minimum(self.comm_cost, OBS_CLIP)[:, None, None],
+            "acked": self._acked,
         }
 
     def _write_python_fields(self, obs: np.ndarray, copies=None) -> None:
@@ -814,7 +861,9 @@ class NCSCore:
         return f"agent {name} of copy {b}" if self.B > 1 else f"agent {name}"
 
     def check_actions(self, actions) -> np.ndarray:
-        """Validate ``actions`` (B, N) or (B, N, 1); returns a float64 (N, B) array.
+        """Validate ``actions`` (B, N) or (B, N, 1); returns a float64 (N, B) array. In
+        ``threshold_force`` mode they are (B, N, 2) (threshold, force) and the array is
+        (N, 2, B).
 
         Threshold mode takes finite values in [-1, 1] (1e-6 of slack, then clipped), broadcast
         mode exactly 0 or 1; integer and float inputs of any width are accepted, strings and
@@ -836,8 +885,15 @@ class NCSCore:
             raise ActionError(f"actions: expected numbers, got dtype {a.dtype}: {actions!r}")
         if np.issubdtype(a.dtype, np.complexfloating):
             raise ActionError(f"actions: expected real numbers, got dtype {a.dtype}")
-        if a.dtype == np.bool_ and self.cfg.action_mode == "threshold":
+        if a.dtype == np.bool_ and self.cfg.action_mode in THRESHOLD_MODES:
             raise ActionError(_BOOL_THRESHOLD)
+        if self.cfg.action_mode == "threshold_force":
+            if a.shape != (B, N, 2):
+                raise ActionError(
+                    f"actions: expected shape ({B}, {N}, 2) (threshold, force) in "
+                    f"threshold_force mode, got {a.shape}"
+                )
+            return np.ascontiguousarray(a.astype(np.float64).transpose(1, 2, 0))
         if a.shape == (B, N, 1):
             a = a[..., 0]
         if a.shape != (B, N):
@@ -846,8 +902,13 @@ class NCSCore:
 
     def _check_action_values(self, a: np.ndarray) -> None:
         """Raise for the first (copy-major) non-finite action of ``a`` (N, B), then for the
-        first outside the action mode's values."""
-        threshold = self.cfg.action_mode == "threshold"
+        first outside the action mode's values (``threshold_force``: (N, 2, B), both
+        components in [-1, 1])."""
+        threshold = self.cfg.action_mode in THRESHOLD_MODES
+        if a.ndim == 3:
+            for k in range(2):
+                self._check_action_values(np.ascontiguousarray(a[:, k]))
+            return
         b, i, kind = EK.first_bad_action(a, threshold)
         if kind < 0:
             return
@@ -908,6 +969,12 @@ class NCSCore:
             eps = self.eps_from_action(a)
             st.Q[:N] = eps
             force = None
+        elif cfg.action_mode == "threshold_force":
+            # The threshold, and a broadcast at the decision instant where force > 0 (a re-send
+            # when the gap is 0 just after a broadcast).
+            eps = self.eps_from_action(a[:, 0])
+            st.Q[:N] = eps
+            force = a[:, 1] > 0.0
         else:
             eps = a  # not read in broadcast mode
             force = a > 0.5
@@ -983,6 +1050,8 @@ class NCSCore:
             E = self.network.graph.num_links
             sent = st.CF[channel_rows(st, self.network).floats("held_sent")]
             parts += [st.H[o_held:o_held + E * m], t - sent]
+            if self._ack_link is not None:
+                parts.append(self._acked_links())
         if self.cfg.observe_comm_cost:
             parts.append(self.comm_cost[None, :])
         out = np.concatenate(parts, axis=0).T

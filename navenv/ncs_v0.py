@@ -19,7 +19,14 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from navenv import _env_kernel as EK
-from navenv.env_core import _BOOL_THRESHOLD, CHANNEL_INFO_KEYS, NCSConfig, NCSCore
+from navenv.env_core import (
+    _BOOL_THRESHOLD,
+    ACK_INFO_KEYS,
+    CHANNEL_INFO_KEYS,
+    THRESHOLD_MODES,
+    NCSConfig,
+    NCSCore,
+)
 from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
 from navenv.observation import table as observation_table
 from navenv.simulator import Signals
@@ -60,6 +67,11 @@ class NCSParallelEnv(ParallelEnv):
     located inside the substep) until the next decision, so several broadcasts may happen in one
     step. ``action_mode="broadcast"``: ``Discrete(2)`` per agent; 1 broadcasts at the decision
     instant, so an agent broadcasts at most once per decision period.
+    ``action_mode="threshold_force"``: ``Box(-1, 1, (2,), float32)`` per agent, the threshold
+    as in threshold mode and a force component: above 0 the agent broadcasts at the decision
+    instant as well (a re-send, which threshold mode cannot express: the gap is 0 just after a
+    broadcast). With a channel ``...+acks`` and ``observe_acks=True`` the agent sees which
+    neighbours have acknowledged its latest value.
 
     Observation Space
     -----------------
@@ -164,8 +176,10 @@ class NCSParallelEnv(ParallelEnv):
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         lo, hi = self.core.obs_bounds()
         self._obs_space = {a: spaces.Box(lo, hi, dtype=np.float32) for a in self.possible_agents}
-        if self.core.cfg.action_mode == "threshold":
-            self._act_space = {a: spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        mode = self.core.cfg.action_mode
+        if mode in THRESHOLD_MODES:
+            width = 2 if mode == "threshold_force" else 1
+            self._act_space = {a: spaces.Box(-1.0, 1.0, (width,), dtype=np.float32)
                                for a in self.possible_agents}  # fmt: skip
         else:
             self._act_space = {a: spaces.Discrete(2) for a in self.possible_agents}
@@ -181,7 +195,8 @@ class NCSParallelEnv(ParallelEnv):
         return self._obs_space[agent]
 
     def action_space(self, agent: str) -> spaces.Space:
-        """``Box(-1, 1, (1,))`` in threshold mode, ``Discrete(2)`` in broadcast mode."""
+        """``Box(-1, 1, (1,))`` in threshold mode, ``Discrete(2)`` in broadcast mode,
+        ``Box(-1, 1, (2,))`` in threshold_force mode."""
         return self._act_space[agent]
 
     @property
@@ -213,7 +228,8 @@ class NCSParallelEnv(ParallelEnv):
         a-posteriori bound (the same keys at reset as at every step)."""
         bound = self.core.error_bound(0)
         rows = {key: arr[0].tolist() for key, arr in info.items()
-                if key in _AGENT_INFO_KEYS or key in CHANNEL_INFO_KEYS}  # fmt: skip
+                if key in _AGENT_INFO_KEYS or key in CHANNEL_INFO_KEYS
+                or key in ACK_INFO_KEYS}  # fmt: skip
         index = self._index
         out = {}
         for a in self.agents:
@@ -241,6 +257,8 @@ class NCSParallelEnv(ParallelEnv):
                 f"actions: missing agents {missing} and unexpected agents {extra}; give one "
                 f"action for each of {self.agents}"
             )
+        if self.core.cfg.action_mode == "threshold_force":
+            return self._pair_actions(actions)
         values = [0.0] * self.core.N
         index = self._index
         threshold = self.core.cfg.action_mode == "threshold"
@@ -250,6 +268,20 @@ class NCSParallelEnv(ParallelEnv):
                 raise ActionError(f"{_BOOL_THRESHOLD} (actions[{a!r}] = {v!r})")
             values[index[a]] = _action_value(a, v)
         return np.array(values).reshape(-1, 1)
+
+    def _pair_actions(self, actions: dict) -> np.ndarray:
+        """threshold_force mode: each action a pair (threshold, force) -> the core's (N, 2, 1)."""
+        out = np.zeros((self.core.N, 2, 1))
+        for a, v in actions.items():
+            arr = np.asarray(v)
+            if arr.dtype == np.bool_ or arr.dtype == object or not np.issubdtype(
+                    arr.dtype, np.number) or arr.shape not in ((2,), (1, 2)):  # fmt: skip
+                raise ActionError(
+                    f"actions[{a!r}]: threshold_force mode takes two numbers in [-1, 1] "
+                    f"(threshold, force), got {v!r}"
+                )
+            out[self._index[a], :, 0] = arr.reshape(2)
+        return out
 
     def step(self, actions):
         """One decision step for a dict of actions of every live agent; returns per-agent
@@ -494,7 +526,7 @@ def env(**kwargs):
     """The AEC version with PettingZoo's usual wrappers: actions clipped to the Box
     (threshold mode) or asserted in range (broadcast mode), and order enforcing."""
     e = raw_env(**kwargs)
-    if kwargs.get("action_mode", "threshold") == "threshold":
+    if kwargs.get("action_mode", "threshold") in THRESHOLD_MODES:
         e = wrappers.ClipOutOfBoundsWrapper(e)
     else:
         e = wrappers.AssertOutOfBoundsWrapper(e)
@@ -525,6 +557,8 @@ class NCSGymEnv(gymnasium.Env):
                                             dtype=np.float32)  # fmt: skip
         if core.cfg.action_mode == "threshold":
             self.action_space = spaces.Box(-1.0, 1.0, (N,), dtype=np.float32)
+        elif core.cfg.action_mode == "threshold_force":
+            self.action_space = spaces.Box(-1.0, 1.0, (N, 2), dtype=np.float32)
         else:
             self.action_space = spaces.MultiBinary(N)
 
@@ -543,7 +577,8 @@ class NCSGymEnv(gymnasium.Env):
         return obs[0], {k: v[0] for k, v in info.items()}
 
     def step(self, action):
-        """One step for the joint action (N,); returns the observation (N, D), the team reward,
+        """One step for the joint action (N,) ((N, 2) in threshold_force mode); returns the
+        observation (N, D), the team reward,
         ``terminated``, ``truncated`` and the info."""
         if not self._par.agents:
             raise InvalidArgumentError(_no_episode(self.core))
@@ -552,8 +587,9 @@ class NCSGymEnv(gymnasium.Env):
             a = np.asarray(action)
         except Exception as exc:  # any failure to convert is the user's input
             raise ActionError(f"action: expected {N} numbers, got {action!r}") from exc
-        if a.shape != (N,):
-            raise ActionError(f"action: expected shape ({N},), got {a.shape}: {action!r}")
+        shape = self.action_space.shape or (N,)
+        if a.shape != shape:
+            raise ActionError(f"action: expected shape {shape}, got {a.shape}: {action!r}")
         obs, rew, term, trunc, info = self.core.step(a[None])
         par = self._par
         par._record(info["broadcasts"][0])

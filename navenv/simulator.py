@@ -73,7 +73,8 @@ class BatchState:
         return self.chan, self.CF, self.CI
 
 
-_NO_CHANNEL = (np.zeros((0, 3), dtype=np.int64), np.zeros((0, 0)), np.ones(1, dtype=np.int64))
+_NO_CHANNEL = (np.zeros((0, 3), dtype=np.int64), np.zeros((0, 0)),
+               np.array([1, 0], dtype=np.int64))
 
 
 @dataclass(frozen=True)
@@ -87,13 +88,15 @@ class ChannelRows:
     def __post_init__(self):
         off = _build.pure.channel_offsets(self.E, self.cap, self.m)
         names = ("value", "arrival", "sent", "held_sent", "next", "nf", "head", "length",
-                 "count", "chain", "delivered", "lost", "dropped", "ni")
+                 "count", "chain", "delivered", "lost", "dropped", "ni", "ack_at", "ack_chain",
+                 "acks_sent", "acks_lost")
         object.__setattr__(self, "off", dict(zip(names, off, strict=True)))
 
     def floats(self, name: str) -> slice:
         o = self.off
         size = {"value": self.E * self.cap * self.m, "arrival": self.E * self.cap,
-                "sent": self.E * self.cap, "held_sent": self.E, "next": 1}[name]
+                "sent": self.E * self.cap, "held_sent": self.E, "next": 1,
+                "ack_at": self.E}[name]
         return slice(o[name], o[name] + size)
 
     def ints(self, name: str) -> slice:
@@ -109,7 +112,11 @@ def attach_channel(state: BatchState, network: Network, channel: Channel | None,
     table, cpar = channel.tables(network)
     cap = channel.capacity(dt)
     rows = ChannelRows(network.graph.num_links, cap, network.m)
-    state.chan = (table, cpar, np.array([cap], dtype=np.int64))
+    # Integer table: the buffer capacity, whether receivers acknowledge, and (with acks) the
+    # reverse link of every link, on which its acknowledgements travel.
+    reverse = channel.reverse_links(network) if channel.acks else np.zeros(0, dtype=np.int64)
+    state.chan = (table, cpar, np.concatenate([[cap, int(channel.acks)], reverse]).astype(
+        np.int64))
     state.CF = np.zeros((rows.off["nf"], state.B))
     state.CI = np.zeros((rows.off["ni"], state.B), dtype=np.int64)
     reset_channel(state, rows, np.arange(state.B), seeds)
@@ -129,7 +136,8 @@ def reset_channel(state: BatchState, rows: ChannelRows, idx: np.ndarray, seeds) 
 
 def held_rows(network: Network) -> int:
     N, m = network.N, network.m
-    return 2 * N * m + N + N * network.local_size + network.graph.num_links * m
+    # own, agg, tlast, cvec, held, acked (_kernel.held_offsets, acked_row)
+    return 2 * N * m + N + N * network.local_size + network.graph.num_links * m + N
 
 
 def initial_state(network: Network, x0: np.ndarray, unc_params: np.ndarray, trig_rows: int = 0):
@@ -477,6 +485,7 @@ def simulate(
     check_runnable(trigger)
     _compile_notice.announce()  # shown now if logging was set up after the import
     channel = make_channel(channel)
+    trigger.check_channel(channel)
     t_final = _check_number(t_final, "t_final")
     dt = _check_number(dt, "dt")
     xmax = _check_number(xmax, "xmax")

@@ -81,7 +81,10 @@ class NCSTorchRLEnv(EnvBase):
         super().__init__(device=dev, batch_size=torch.Size([self.core.B]))
         self.categorical_actions = bool(categorical_actions)
         self.return_state = bool(return_state)
-        self._threshold = self.core.cfg.action_mode == "threshold"
+        mode = self.core.cfg.action_mode
+        self._threshold = mode != "broadcast"
+        #: Action components per agent: 1 (threshold), 2 (threshold_force: threshold, force).
+        self._width = 2 if mode == "threshold_force" else 1
         self._info_keys = self.core.info_keys
         self._last = None  # the latest output as numpy arrays (what a partial reset keeps)
         self._make_specs()
@@ -120,7 +123,7 @@ class NCSTorchRLEnv(EnvBase):
             obs["state"] = Bounded(-bound, bound, shape=(B, core.state_dim), dtype=torch.float32)
         self.observation_spec = obs
         if self._threshold:
-            action = Bounded(-1.0, 1.0, shape=(B, N, 1), dtype=torch.float32)
+            action = Bounded(-1.0, 1.0, shape=(B, N, self._width), dtype=torch.float32)
         elif self.categorical_actions:
             action = Categorical(2, shape=(B, N), dtype=torch.int64)
         else:

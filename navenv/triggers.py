@@ -34,6 +34,7 @@ __all__ = [
     "Never",
     "Periodic",
     "Plugin",
+    "Resend",
     "StateEvent",
     "Trigger",
     "make_trigger",
@@ -96,7 +97,7 @@ TRIGGER_SEMANTICS = 2
 #: Signals every rule's ``phi`` accepts (each rule reads the ones it needs).
 SIGNALS = frozenset(
     ("t", "gap_inf", "last_time", "lap_hat_inf", "gap_norm2", "lap_y_norm2", "lapnorm", "dt", "N",
-     "gap_sq", "held_spread", "degree", "eta")
+     "gap_sq", "held_spread", "degree", "eta", "acked_at")
 )
 
 
@@ -172,6 +173,9 @@ class Trigger:
 
     def check(self, network) -> None:
         """Raise if this trigger cannot be used on ``network``."""
+
+    def check_channel(self, channel) -> None:
+        """Raise if this trigger cannot run under ``channel`` (a Channel or None)."""
 
     def same_as(self, other, N: int) -> bool:
         """The same rule with the same parameters on N agents (what the integrator runs)."""
@@ -302,6 +306,51 @@ class Event(_GapThreshold):
         if self.eps_low is None:
             return f"Event({self.eps!r})"
         return f"Event({self.eps!r}, eps_low={self.eps_low!r})"
+
+
+class Resend(Trigger):
+    r"""The event trigger that re-sends an unacknowledged value: agent :math:`i` broadcasts
+    when :math:`\|y_i^s - \hat y_i^s\|_\infty \ge \varepsilon_i`, and again at
+    :math:`t_k + \tau_i` when its latest broadcast (at :math:`t_k`) has not been acknowledged
+    on every out-link by then (``timeout`` :math:`\tau_i`). Needs a channel with
+    acknowledgements (``navenv.channels.Acks``, ``"...+acks"``).
+
+    A re-send is a broadcast: it sends the current navigator output, so it also resets the gap.
+    """
+
+    kind = K.TRIG_RESEND
+    PARAMS = ("eps", "timeout")
+
+    def __init__(self, eps, timeout) -> None:
+        self.eps = _per_agent(eps, "eps")
+        self.timeout = _per_agent(timeout, "timeout")
+
+    def params(self, N):
+        """Rows ``eps, timeout`` per agent, (N, 2)."""
+        return np.stack([_column(self.eps, N, "eps"), _column(self.timeout, N, "timeout")],
+                        axis=1)
+
+    def check_channel(self, channel) -> None:
+        """Raise unless ``channel`` has acknowledgements (``navenv.channels.Acks``)."""
+        if channel is None or not channel.acks:
+            raise InvalidArgumentError(
+                f"trigger: {self!r} re-sends when no acknowledgement comes back, so it needs a "
+                f"channel with acknowledgements; got channel={channel!r}. Add Acks() "
+                "(channel='delay:0.05+bernoulli:0.3+acks')"
+            )
+
+    def phi(self, *, t, gap_inf=None, last_time=None, acked_at=None, **rest):
+        """``max(gap_inf - eps, t - (last_time + timeout))``, the second only where
+        ``acked_at`` (the instant the latest value is acknowledged on every out-link, inf if
+        not yet) is later than ``last_time + timeout`` (as in the kernel)."""
+        _check_signals(rest)
+        gap = _need(gap_inf, "gap_inf", self)
+        due = _need(last_time, "last_time", self) + self.timeout
+        late = np.where(_need(acked_at, "acked_at", self) > due, _time(t) - due, -np.inf)
+        return np.maximum(gap - self.eps, late)
+
+    def __repr__(self):
+        return f"Resend({self.eps!r}, {self.timeout!r})"
 
 
 class DecayingEvent(_GapThreshold):
@@ -722,6 +771,9 @@ class _Sampled(Trigger):
     def check(self, network):
         self.inner.check(network)
 
+    def check_channel(self, channel):
+        self.inner.check_channel(channel)
+
     @property
     def gap_threshold(self):
         return self.inner.gap_threshold
@@ -755,6 +807,7 @@ TRIGGER_FAMILIES = {
     "combined": (Combined, Combined.PARAMS),
     "dynamic": (Dynamic, Dynamic.PARAMS),
     "centralized": (Centralized, ("sigma",)),
+    "resend": (Resend, Resend.PARAMS),
 }
 
 
@@ -808,11 +861,11 @@ def check_runnable(trigger: Trigger) -> Trigger:
 
 
 _USE = ("Use a built-in trigger (Event, DecayingEvent, StateEvent, Combined, Dynamic, Periodic, "
-        "Centralized; make_trigger names them) with your parameters, write your rule as a "
+        "Centralized, Resend; make_trigger names them) with your parameters, write your rule as a "
         "compiled plug-in (navenv.triggers.Plugin(rule, params), events located), or act with "
         "it as a policy in broadcast mode (agents.baselines.TriggerPolicy)")
 _BUILTIN_BY_KIND = {c.kind: c for c in (Periodic, Event, DecayingEvent, StateEvent, Combined,
-                                        Dynamic, Centralized, Plugin)}  # fmt: skip
+                                        Dynamic, Centralized, Plugin, Resend)}  # fmt: skip
 
 
 #: Triggers registered by name (:func:`register_trigger`): name -> (rule, parameter names,

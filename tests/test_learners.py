@@ -25,6 +25,58 @@ def test_es_improves_on_its_initial_policy_and_the_file_reproduces_it(tmp_path):
     assert first["generation"] == 1
 
 
+ACKS_ENV = {"horizon": 2.0, "channel": "delay:0.05+bernoulli:0.3+acks", "observe_acks": True}
+
+
+def test_es_in_threshold_force_mode_trains_and_its_file_reproduces_it(tmp_path):
+    from train.es import ESConfig, train
+
+    cfg = ESConfig(generations=4, population=8, episodes=4, eval_every=2, eval_episodes=8,
+                   base="event:0.12", force_timeout=0.15, env_kwargs=ACKS_ENV, threads=1,
+                   run_dir=str(tmp_path / "es"))  # fmt: skip
+    run = train(cfg, log=lambda _: None)
+    log = json.loads((run / "log.json").read_text())
+    res = evaluate([f"torch:{run}"], 8, 900_000, **ACKS_ENV)[f"torch:{run}"]
+    assert res["action_mode"] == "threshold_force"
+    assert abs(res["return_mean"] - log["best_validation"]) < 1e-6 * abs(res["return_mean"])
+
+
+def test_the_untrained_force_policy_is_the_held_resend_rule():
+    # Output weights 0: the threshold rule, re-sending where a value is unacknowledged after
+    # the timeout, at decision instants; and a forcing correction changes what it does.
+    from agents.baselines import EventTrigger, unacked_after, with_force
+    from agents.spec import make_policy
+    from agents.torch_policy import log_columns
+    from navenv.env_core import NCSCore
+    from train.es import MLP, _Population
+    from train.evaluate import run_episodes
+
+    class Held(EventTrigger):
+        modes = ("threshold_force",)
+
+        def _act(self, obs, state):
+            a = super()._act(obs, state)[..., 0]
+            return with_force(a, unacked_after(obs, self.binding.layout, 0.15))
+
+    def returns(policy, base=None):
+        core = NCSCore(8, autoreset=False, action_mode="threshold_force", **ACKS_ENV)
+        if base is not None:
+            base.bind(core)
+        return run_episodes(policy, core, 900_000)["return_mean"]
+
+    probe = NCSCore(1, action_mode="threshold_force", **ACKS_ENV)
+    D = probe.obs_dim
+    mlp = MLP([D, 8, 2])
+    theta = mlp.init(np.random.default_rng(0))[None]
+    args = (np.zeros(D), np.ones(D), make_policy("event:0.12"), 1.0, 0.1,
+            log_columns(probe.layout), "", 0.15)  # fmt: skip
+    start = returns(_Population(mlp, theta, *args), args[2])
+    np.testing.assert_array_equal(start, returns(Held(0.12)))
+    pushed = theta.copy()
+    pushed[0, -1] = 5.0  # the force output's bias: always force
+    assert not np.array_equal(returns(_Population(mlp, pushed, *args), args[2]), start)
+
+
 def test_mappo_trains_saves_and_loads(tmp_path):
     from train.mappo import MAPPOConfig, train
 

@@ -13,7 +13,8 @@ from navenv import _env_kernel as EK
 from navenv import observation as O
 from navenv.env_core import NCSCore, ObservationLayout
 
-ALL = {"observe_real": True, "observe_age": True, "observe_comm_cost": True}
+ALL = {"observe_real": True, "observe_age": True, "observe_comm_cost": True, "observe_acks": True,
+       "channel": "delay:0.05+bernoulli:0.3+acks"}
 
 
 def test_the_layout_is_the_declaration_in_order():
@@ -33,7 +34,7 @@ def test_every_field_has_one_writer():
     python = {f.name for f in O.FIELDS if not f.compiled}
     assert set(NCSCore(1, **ALL)._python_fields()) == python
     # Every option a field names is a configuration flag.
-    assert {f.option for f in O.FIELDS if f.option} <= set(ALL)
+    assert {f.option for f in O.FIELDS if f.option} <= set(ALL) - {"channel"}
 
 
 def test_the_bounds_follow_each_fields_kind():

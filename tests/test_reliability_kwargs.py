@@ -142,6 +142,7 @@ SIGNALS = {
     "t": 0.0, "gap_inf": np.zeros(4), "last_time": np.zeros(4), "lap_hat_inf": np.zeros(4),
     "gap_norm2": 0.0, "lap_y_norm2": 0.0, "lapnorm": 1.0, "dt": 1e-3, "N": 4,
     "gap_sq": np.zeros(4), "held_spread": np.zeros(4), "degree": np.ones(4), "eta": np.ones(4),
+    "acked_at": np.zeros(4),
 }  # fmt: skip
 
 
@@ -245,6 +246,7 @@ def _cases() -> dict:
         "navenv.triggers.DynamicAssumptionError": lambda: _call(T.DynamicAssumptionError, "msg"),
         "navenv.triggers.make_trigger": lambda: _call(T.make_trigger, "event:0.4"),
         "navenv.triggers.Plugin": lambda: _call(T.Plugin, _plugin_rule, (0.1,)),
+        "navenv.triggers.Resend": lambda: _call(T.Resend, 0.1, 0.2),
         "navenv.triggers.register_trigger": lambda: _call(T.register_trigger, "kwargs_case",
                                                           _plugin_rule, ("eps",)),
         "navenv.triggers.on_register": lambda: _call(T.on_register, lambda name: None),
@@ -253,6 +255,7 @@ def _cases() -> dict:
         # navenv.channels
         "navenv.channels.BernoulliLoss": lambda: _call(_obj("navenv.channels.BernoulliLoss"), 0.1),
         "navenv.channels.Channel": lambda: _call(_obj("navenv.channels.Channel")),
+        "navenv.channels.Acks": lambda: _call(_obj("navenv.channels.Acks")),
         "navenv.channels.Delay": lambda: _call(_obj("navenv.channels.Delay"), 0.1),
         "navenv.channels.DelayToleranceWarning": lambda: _call(
             _obj("navenv.channels.DelayToleranceWarning"), "msg"
@@ -473,6 +476,7 @@ _TRIGGERS = {
     "Combined": _trigger("Combined", 0.1, 0.5, 0.5, 0.2),
     "Dynamic": _trigger("Dynamic", 0.03, 0.5, 1.0, 2.0, 0.5, 0.1),
     "Plugin": _trigger("Plugin", _plugin_rule, (0.1,)),
+    "Resend": _trigger("Resend", 0.1, 0.2),
 }
 
 #: Cases the walk does not find by itself (objects returned by public functions).

@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.base import Policy
-from agents.torch_policy import CLIP_OBS, FORMAT, log_columns, log_features
+from agents.baselines import unacked_after, with_force
+from agents.torch_policy import CLIP_OBS, FORMAT, forced, log_columns, log_features
 from train.files import atomic_write, atomic_write_text
 
 __all__ = ["ESConfig", "main", "train"]
@@ -60,6 +61,10 @@ class ESConfig:
     scale: float = 1.0  # largest change of log eps the MLP can make
     fitness: str = "return"  # "return" (mean episode return) or "episode-rank"
     oracle: str = ""  # diagnostic: "own" or "full" also read errors from the global state
+    #: threshold_force mode: a broadcast is forced where the latest value is unacknowledged
+    #: this many seconds after it was sent (the re-sending rule at decision instants), unless
+    #: the MLP's second output overrules it (None: threshold mode, no force).
+    force_timeout: float | None = None
     seed: int = 0
     scenario: str = "paper"
     comm_cost: float | None = None
@@ -68,6 +73,11 @@ class ESConfig:
     eval_every: int = 10
     eval_episodes: int = 200
     run_dir: str = "runs/es"
+
+    @property
+    def mode(self) -> str:
+        """The env's action mode: threshold, or threshold_force with ``force_timeout``."""
+        return "threshold" if self.force_timeout is None else "threshold_force"
 
     def env(self) -> dict:
         """The env keywords of the search (scenario, env options, price)."""
@@ -109,7 +119,7 @@ class MLP:
         return out
 
     def __call__(self, theta: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """Outputs (P, M) for inputs x (P, M, D) with weights theta (P, n)."""
+        """Outputs (P, M, out) for inputs x (P, M, D) with weights theta (P, n)."""
         ws = self.unpack(theta)
         h = x
         for layer in range(len(ws) // 2):
@@ -117,7 +127,7 @@ class MLP:
             h = np.einsum("pmd,phd->pmh", h, W) + b[:, None, :]
             if layer < len(ws) // 2 - 1:
                 h = np.tanh(h)
-        return h[..., 0]
+        return h
 
 
 #: Scale of the oracle's error features (the nav-ideal errors of the paper scenario at 1-2
@@ -154,15 +164,16 @@ class _Population(Policy):
     """P weight vectors acting on P K copies (point-major), one per copy group."""
 
     name = "es-population"
-    modes = ("threshold",)
 
     def __init__(self, mlp: MLP, theta: np.ndarray, mean, var, base, scale: float, mid: float,
-                 logs=(), oracle: str = ""):  # fmt: skip
+                 logs=(), oracle: str = "", force_timeout: float | None = None):  # fmt: skip
         self.mlp, self.theta = mlp, theta
         self.mean, self.var, self.logs = mean, var, list(logs)
         self.base, self.scale, self.mid = base, scale, mid
         self.oracle = oracle
         self.needs_state = bool(oracle)
+        self.force_timeout = force_timeout
+        self.modes = ("threshold",) if force_timeout is None else ("threshold_force",)
 
     def bind(self, env):
         super().bind(env)
@@ -178,10 +189,18 @@ class _Population(Policy):
                     -CLIP_OBS, CLIP_OBS)  # fmt: skip
         if self.needs_state:
             z = np.concatenate([z, oracle_features(b, state, self.oracle)], axis=-1)
-        out = self.mlp(self.theta, z.reshape(P, (B // P) * N, z.shape[-1])).reshape(B, N)
+        out = self.mlp(self.theta, z.reshape(P, (B // P) * N, z.shape[-1])).reshape(B, N, -1)
         base = self.base.thresholds(obs) if self.base is not None else np.full((B, N), self.mid)
-        eps = base * np.exp(self.scale * np.tanh(out))
-        return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
+        eps = base * np.exp(self.scale * np.tanh(out[..., 0]))
+        action = b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
+        if self.force_timeout is None:
+            return action
+        return with_force(action, forced(obs, b.layout, self.force_timeout, out[..., 1]))
+
+
+def _outputs(cfg: ESConfig) -> int:
+    # The log-threshold correction, and in threshold_force mode the force correction.
+    return 1 if cfg.force_timeout is None else 2
 
 
 def _returns(core, pop: _Population, seeds: list[int]) -> np.ndarray:
@@ -208,19 +227,23 @@ def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
     from navenv.env_core import NCSCore
     from train.evaluate import run_episodes
 
-    core = NCSCore(32, autoreset=False, action_mode="threshold", **cfg.env())
+    core = NCSCore(32, autoreset=False, action_mode=cfg.mode, **cfg.env())
     logs = log_columns(core.layout)
     obs_seen = []
 
     class Recorder(Policy):
-        modes = ("threshold",)
+        modes = (cfg.mode,)
 
         def _act(self, obs, state):
             obs_seen.append(log_features(obs.reshape(-1, obs.shape[-1]), logs))
             b = self.binding
             if base is not None:
-                return b.action_from_eps(np.clip(base.thresholds(obs), b.eps_min, b.eps_max))
-            return np.zeros(obs.shape[:2], dtype=np.float32)
+                a = b.action_from_eps(np.clip(base.thresholds(obs), b.eps_min, b.eps_max))
+            else:
+                a = np.zeros(obs.shape[:2], dtype=np.float32)
+            if cfg.force_timeout is None:
+                return a
+            return with_force(a, unacked_after(obs, b.layout, cfg.force_timeout))
 
     if base is not None:
         base.bind(core)
@@ -246,17 +269,17 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     run.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(cfg.seed)
     base = make_policy(cfg.base.split("@")[0]) if cfg.base else None
-    probe = NCSCore(1, action_mode="threshold", **cfg.env())
+    probe = NCSCore(1, action_mode=cfg.mode, **cfg.env())
     D = probe.obs_dim
     logs = log_columns(probe.layout)
     mid = math.sqrt(probe.cfg.eps_min * probe.cfg.eps_max)
-    mlp = MLP([D + oracle_size(cfg.oracle, probe.N, probe.m), *cfg.hidden, 1])
+    mlp = MLP([D + oracle_size(cfg.oracle, probe.N, probe.m), *cfg.hidden, _outputs(cfg)])
     theta = mlp.init(rng)
     mean, var = _obs_stats(cfg, base)
     P, K = cfg.population, cfg.episodes
-    core = NCSCore(P * K, autoreset=False, action_mode="threshold", threads=cfg.threads,
+    core = NCSCore(P * K, autoreset=False, action_mode=cfg.mode, threads=cfg.threads,
                    **cfg.env())  # fmt: skip
-    vcore = NCSCore(cfg.eval_episodes, autoreset=False, action_mode="threshold",
+    vcore = NCSCore(cfg.eval_episodes, autoreset=False, action_mode=cfg.mode,
                     threads=cfg.threads, **cfg.env())  # fmt: skip
     if base is not None:
         base.bind(core)
@@ -268,7 +291,8 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     def validate(th) -> float:
         """The mean validation return, or under ``episode-rank`` the mean relative gain over
         the starting policy per episode (every price weighs the same here too)."""
-        pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid, logs, cfg.oracle)
+        pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid, logs, cfg.oracle,
+                          cfg.force_timeout)  # fmt: skip
         ret = _returns(vcore, pop, vseeds)[0]
         if cfg.fitness == "return":
             return float(ret.mean())
@@ -289,7 +313,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         if seeds[-1] >= VALIDATION_SEED:
             raise ValueError("too many generations for the training seed range")
         pop = _Population(mlp, theta[None] + cfg.sigma * noise, mean, var, base, cfg.scale, mid,
-                          logs, cfg.oracle)  # fmt: skip
+                          logs, cfg.oracle, cfg.force_timeout)  # fmt: skip
         rets = _returns(core, pop, seeds)  # (P, K): the same episodes for all
         fit = _fitness(rets, cfg.fitness)
         ret = rets.mean(axis=1)
@@ -361,7 +385,7 @@ def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: i
 
     from agents.torch_policy import build_actor
 
-    actor = build_actor(D, cfg.hidden, 1)
+    actor = build_actor(D, cfg.hidden, _outputs(cfg))
     ws = mlp.unpack(theta[None])
     linears = [m for m in actor if isinstance(m, torch.nn.Linear)]
     with torch.no_grad():
@@ -370,10 +394,11 @@ def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: i
             lin.bias.copy_(torch.from_numpy(ws[2 * k + 1][0]))
     ckpt = {
         "format": FORMAT, "kind": "es", "obs_dim": D, "hidden": list(cfg.hidden),
-        "action_mode": "threshold", "actor": actor.state_dict(), "obs_mean": mean,
+        "action_mode": cfg.mode, "actor": actor.state_dict(), "obs_mean": mean,
         "obs_var": var, "log_columns": list(logs), "log_std": -20.0, "squash": True,
         "residual": {"base": cfg.base, "scale": cfg.scale} if cfg.base else None,
         "midpoint_scale": None if cfg.base else cfg.scale,
+        "force": None if cfg.force_timeout is None else {"timeout": cfg.force_timeout},
         "config": dataclasses.asdict(cfg),
     }  # fmt: skip
     buf = io.BytesIO()
@@ -398,6 +423,9 @@ _HELP = {
               "'own': the agent's signed nav-ideal error and the network's largest one; 'full': "
               "every agent's error and gap (is the information an agent lacks what limits "
               "it?); judged on held-out episodes at the end, into oracle_eval.json",
+    "force_timeout": "threshold_force mode (a channel with acks, observe_acks): force a "
+                     "broadcast where the latest value is unacknowledged this many seconds "
+                     "after it was sent, unless the MLP's second output overrules it",
     "seed": "seed of the weights and perturbations",
     "scenario": "scenario name",
     "comm_cost": "price of a broadcast (env default)",

@@ -724,7 +724,8 @@ def env_kwargs_from_args(args) -> dict:
     flags = {"scenario": "--scenario", **dict(_SCENARIO_FLAGS)}
     keys = [k for k, _ in _SCENARIO_FLAGS] + [
         "decision_period", "horizon", "comm_cost", "error_weight", "eps_min", "eps_max",
-        "substep", "channel", "observe_comm_cost", "observe_age", "observe_real"]  # fmt: skip
+        "substep", "channel", "observe_comm_cost", "observe_age", "observe_real",
+        "observe_acks"]  # fmt: skip
     return env_settings(args.scenario, names=flags, **{k: getattr(args, k) for k in keys})
 
 
@@ -787,6 +788,10 @@ def add_env_arguments(ap: argparse.ArgumentParser):
     g.add_argument("--observe-real", action="store_true", default=None,
                    help="the real plant's output in the observation (policies trained with "
                    "observe_real)")
+    g.add_argument("--observe-acks", action="store_true", default=None,
+                   help="which neighbours acknowledged the agent's latest value (a channel "
+                   "with acks, e.g. delay:0.05+bernoulli:0.3+acks; policies trained with "
+                   "observe_acks)")
     return g
 
 

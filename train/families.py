@@ -26,8 +26,8 @@ from navenv.env_core import NCSCore
 from navenv.errors import InvalidArgumentError
 from navenv.simulator import Counters, advance
 
-__all__ = ["FAMILIES", "BatchEvaluator", "Dim", "Family", "Space", "degree_classes",
-           "policy_name"]  # fmt: skip
+__all__ = ["FAMILIES", "BatchEvaluator", "Dim", "Family", "Space", "default_spaces",
+           "degree_classes", "policy_name"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,8 @@ class Family:
     mode: str
     dims: tuple[Dim, ...]
     scale: int = 0
+    #: The rule reads acknowledgements: a space only under a channel with acks.
+    needs_acks: bool = False
 
     @property
     def label(self) -> str:
@@ -135,11 +137,24 @@ FAMILIES: dict[str, Family] = {f.label: f for f in (
         Dim("c0", 3e-3, 3.0), Dim("sigma", 0.0, 0.99, log=False), Dim("theta", 1e-2, 1e2),
         Dim("beta", 1e-2, 1e2), Dim("delta", 0.0, 1.0, log=False), Dim("eta0", 1e-4, 10.0),
     )),
+    # Re-sends an unacknowledged value after a timeout (a channel with acknowledgements).
+    Family("resend", "native", (Dim("eps", 0.01, 3.0), Dim("timeout", 0.02, 2.0)),
+           needs_acks=True),
     # Held at decision instants: what threshold mode can express.
     Family("decaying", "threshold", (Dim("c0", 0.01, 2.0), _C1, _ALPHA)),
     Family("state", "threshold", (Dim("eps0", 0.01, 2.0), _SIGMA)),
     Family("combined", "threshold", (Dim("c0", 0.01, 2.0), _C1, _ALPHA, _SIGMA)),
 )}  # fmt: skip
+
+
+def default_spaces(env_kwargs: dict) -> list[str]:
+    """Every space of :data:`FAMILIES` that runs on the env of ``env_kwargs`` (the re-sending
+    rule only under a channel with acknowledgements)."""
+    from navenv.channels import make_channel
+
+    channel = make_channel(env_kwargs.get("channel"))
+    acks = channel is not None and channel.acks
+    return [label for label, fam in FAMILIES.items() if acks or not fam.needs_acks]
 
 
 def _add_registered(name: str) -> None:

@@ -45,7 +45,14 @@ from train.evaluate import (
     evaluate,
     mean_ci,
 )
-from train.families import FAMILIES, BatchEvaluator, Space, degree_classes, policy_name
+from train.families import (
+    FAMILIES,
+    BatchEvaluator,
+    Space,
+    default_spaces,
+    degree_classes,
+    policy_name,
+)
 from train.files import atomic_write, atomic_write_text, json_default
 from train.front import FORMAT, default_front_path, env_key, load_front
 from train.search import (
@@ -174,7 +181,7 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     depend on the mapper."""
     if seed < 0 or seed + episodes + validation_episodes > TRAIN_SEED_LIMIT:
         raise ValueError(f"--seed/--episodes: training seeds must lie in [0, {TRAIN_SEED_LIMIT})")
-    spaces = list(spaces or FAMILIES)
+    spaces = list(spaces or default_spaces(env_kwargs))
     unknown = [s for s in spaces if s not in FAMILIES]
     if unknown:
         raise ValueError(f"--spaces: unknown {unknown}; valid are {list(FAMILIES)}")
