@@ -290,14 +290,14 @@ class DynamicTrigger(TriggerPolicy):
 
 
 class ResendTrigger(TriggerPolicy):
-    """The event rule that re-sends a value not acknowledged within ``timeout``
-    (``navenv.triggers.Resend``). Native only: it reads the acknowledgements of a channel with
+    """The event rule (with the state-dependent term ``sigma``) that re-sends a value not
+    acknowledged within ``timeout`` (``navenv.triggers.Resend``). Native only: it reads the acknowledgements of a channel with
     acks, which arrive inside the substep."""
 
     family = "resend"
 
-    def __init__(self, eps, timeout) -> None:
-        super().__init__(T.Resend(eps, timeout))
+    def __init__(self, eps, timeout, sigma=0.0) -> None:
+        super().__init__(T.Resend(eps, timeout, sigma))
         self.modes = ("native",)
         self.preferred_mode = "native"
 

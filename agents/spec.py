@@ -12,8 +12,9 @@ Grammar (numbers in Python float syntax)::
     dynamic:C0,SIGMA,THETA,BETA,DELTA,ETA0
                               DynamicTrigger(...)              Yi et al. (2019) dynamic trigger
                                                                with offset C0 (native only)
-    resend:EPS,TIMEOUT        ResendTrigger(EPS, TIMEOUT)      event rule that re-sends a value
-                                                               unacknowledged after TIMEOUT s
+    resend:EPS,TIMEOUT,SIGMA  ResendTrigger(...)               eps_i = EPS + SIGMA |(Lap yhat)_i|,
+                                                               and a re-send of a value not
+                                                               acknowledged after TIMEOUT s
                                                                (a channel with acks; native)
     periodic:T                Periodic(T)                      broadcast every T seconds
     centralized:SIGMA         Centralized(SIGMA)               Dimarogonas-Johansson (global state)
@@ -87,7 +88,7 @@ ANALYTIC_FAMILIES = {
     "state": (StateTrigger, 2),
     "combined": (CombinedTrigger, 4),
     "dynamic": (DynamicTrigger, 6),
-    "resend": (ResendTrigger, 2),
+    "resend": (ResendTrigger, 3),
     "periodic": (Periodic, 1),
     "centralized": (Centralized, 1),
     "random": (Random, 1),

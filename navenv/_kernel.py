@@ -133,9 +133,10 @@ TRIG_COMBINED = 6
 TRIG_DYNAMIC = 7
 TRIG_PLUGIN = 8  # a compiled rule called through its C address (trig[3])
 PLUGIN_PARAMS = 4  # rows of Q per agent for TRIG_PLUGIN
-# The event rule with re-sending: rows eps, timeout per agent; it reads the acknowledgements.
+# The event rule with re-sending: rows eps, timeout, sigma per agent (threshold
+# eps + sigma ||(Lap yhat)_i||_inf); it reads the acknowledgements.
 TRIG_RESEND = 9
-RESEND_ROWS = 2
+RESEND_ROWS = 3
 
 # Rows of Q per agent for TRIG_DYNAMIC: the parameters c0, sigma, theta, beta, delta, eta0, then
 # the internal variable eta at the start of the current piece and at the end of the piece being
@@ -582,7 +583,8 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                     agents, na)
     elif kind == TRIG_RESEND:
         # A call, not inlined, as the plug-in's (one body, not three inlined copies).
-        _resend_phi(tt, X, H, Q, np.int64(b0), np.int64(nb), Cm, dims, trig, PHI, G, agents, na)
+        _resend_phi(tt, X, H, Q, np.int64(b0), np.int64(nb), Cm, indptr, w, dims, trig, PHI, G,
+                    agents, na)
     else:  # TRIG_CENTRAL: ||yhat - y_s||_2 >= sigma ||Lap y_s||_2 / ||Lap||_2, all agents at once
         for b in range(b0, b0 + nb):
             gap2 = 0.0
@@ -606,23 +608,26 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
 
 
 @jit()
-def _resend_phi(tt, X, H, Q, b0, nb, Cm, dims, trig, PHI, G, agents, na):
-    """``trigger_phi`` of TRIG_RESEND: the event rule ``||y_s - yhat||_inf >= eps``, or the
-    timeout: the latest broadcast not acknowledged on every out-link by ``tlast + timeout``
+def _resend_phi(tt, X, H, Q, b0, nb, Cm, indptr, w, dims, trig, PHI, G, agents, na):
+    """``trigger_phi`` of TRIG_RESEND: the state-dependent rule ``||y_s - yhat||_inf >= eps +
+    sigma ||(Lap yhat)_i||_inf``, or the timeout: the latest broadcast not acknowledged on every out-link by ``tlast + timeout``
     re-sends it at that instant. The ack instant is known once the packet is delivered, and
     deliveries split the substep, so phi is the larger of two functions linear or smooth in
     time on every piece."""
     N, n, m, p, d, E = dims[0], dims[1], dims[2], dims[3], dims[5], dims[4]
     o_xs = local_offsets(n, m, p)[2]
-    o_tl = held_offsets(N, m, d)[2]
+    o_own, o_agg, o_tl = held_offsets(N, m, d)[:3]
     o_ak = acked_row(N, m, d, E)
     qo = trig[1]
     for j in range(na):
         i = agents[j]
+        deg = _degree(indptr, w, i)
         _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
         for b in range(b0, b0 + nb):
-            phi = G[0, b] - Q[qo + RESEND_ROWS * i, b]
-            due = H[o_tl + i, b] + Q[qo + RESEND_ROWS * i + 1, b]
+            r = qo + RESEND_ROWS * i
+            thr = Q[r, b] + Q[r + 2, b] * _lap_hat_inf(H, i, b, deg, m, o_own, o_agg)
+            phi = G[0, b] - thr
+            due = H[o_tl + i, b] + Q[r + 1, b]
             if H[o_ak + i, b] > due:
                 late = tt[b] - due
                 if late > phi:

@@ -310,7 +310,8 @@ class Event(_GapThreshold):
 
 class Resend(Trigger):
     r"""The event trigger that re-sends an unacknowledged value: agent :math:`i` broadcasts
-    when :math:`\|y_i^s - \hat y_i^s\|_\infty \ge \varepsilon_i`, and again at
+    when :math:`\|y_i^s - \hat y_i^s\|_\infty \ge \varepsilon_i + \sigma_i
+    \|(Lap\,\hat y^s)_i\|_\infty` (``sigma = 0``: the paper's event rule), and again at
     :math:`t_k + \tau_i` when its latest broadcast (at :math:`t_k`) has not been acknowledged
     on every out-link by then (``timeout`` :math:`\tau_i`). Needs a channel with
     acknowledgements (``navenv.channels.Acks``, ``"...+acks"``).
@@ -319,16 +320,17 @@ class Resend(Trigger):
     """
 
     kind = K.TRIG_RESEND
-    PARAMS = ("eps", "timeout")
+    PARAMS = ("eps", "timeout", "sigma")
 
-    def __init__(self, eps, timeout) -> None:
+    def __init__(self, eps, timeout, sigma=0.0) -> None:
         self.eps = _per_agent(eps, "eps")
         self.timeout = _per_agent(timeout, "timeout")
+        self.sigma = _per_agent(sigma, "sigma", allow_zero=True)
 
     def params(self, N):
-        """Rows ``eps, timeout`` per agent, (N, 2)."""
-        return np.stack([_column(self.eps, N, "eps"), _column(self.timeout, N, "timeout")],
-                        axis=1)
+        """Rows ``eps, timeout, sigma`` per agent, (N, 3)."""
+        return np.stack([_column(self.eps, N, "eps"), _column(self.timeout, N, "timeout"),
+                         _column(self.sigma, N, "sigma")], axis=1)  # fmt: skip
 
     def check_channel(self, channel) -> None:
         """Raise unless ``channel`` has acknowledgements (``navenv.channels.Acks``)."""
@@ -339,18 +341,22 @@ class Resend(Trigger):
                 "(channel='delay:0.05+bernoulli:0.3+acks')"
             )
 
-    def phi(self, *, t, gap_inf=None, last_time=None, acked_at=None, **rest):
-        """``max(gap_inf - eps, t - (last_time + timeout))``, the second only where
-        ``acked_at`` (the instant the latest value is acknowledged on every out-link, inf if
-        not yet) is later than ``last_time + timeout`` (as in the kernel)."""
+    def phi(self, *, t, gap_inf=None, last_time=None, acked_at=None, lap_hat_inf=None, **rest):
+        """``max(gap_inf - (eps + sigma lap_hat_inf), t - (last_time + timeout))``, the second
+        only where ``acked_at`` (the instant the latest value is acknowledged on every
+        out-link, inf if not yet) is later than ``last_time + timeout`` (as in the kernel);
+        ``lap_hat_inf`` is needed when ``sigma`` is not 0."""
         _check_signals(rest)
         gap = _need(gap_inf, "gap_inf", self)
+        thr = np.broadcast_to(self.eps, gap.shape)
+        if np.any(np.asarray(self.sigma) != 0):
+            thr = thr + self.sigma * _need(lap_hat_inf, "lap_hat_inf", self)
         due = _need(last_time, "last_time", self) + self.timeout
         late = np.where(_need(acked_at, "acked_at", self) > due, _time(t) - due, -np.inf)
-        return np.maximum(gap - self.eps, late)
+        return np.maximum(gap - thr, late)
 
     def __repr__(self):
-        return f"Resend({self.eps!r}, {self.timeout!r})"
+        return f"Resend({self.eps!r}, {self.timeout!r}, sigma={self.sigma!r})"
 
 
 class DecayingEvent(_GapThreshold):

@@ -85,11 +85,21 @@ def test_resend_phi_is_the_event_rule_or_the_missed_timeout():
                         acked_at=np.array([np.inf, np.inf]))) == [True, False]  # fmt: skip
 
 
+def test_the_state_term_of_resend_is_the_state_rule_where_nothing_times_out():
+    # Every ack is back before the timeout, so only the threshold acts: the state rule's.
+    a = navenv.simulate(paper(), T.Resend(0.05, 5.0, 0.3), X0, 3.0, channel="delay:0.01+acks")
+    b = navenv.simulate(paper(), T.StateEvent(0.05, 0.3), X0, 3.0, channel="delay:0.01")
+    assert a.broadcasts == b.broadcasts and np.array_equal(a.navigator.y, b.navigator.y)
+    phi = T.Resend(0.1, 0.2, 0.5).phi(t=1.0, gap_inf=np.array([0.3]), last_time=np.array([0.9]),
+                                      acked_at=np.array([0.0]), lap_hat_inf=np.array([0.2]))
+    np.testing.assert_allclose(phi, [0.3 - (0.1 + 0.5 * 0.2)])
+
+
 def test_resend_runs_only_where_acks_come_back():
     with pytest.raises(InvalidArgumentError, match="Acks"):
         navenv.simulate(paper(), T.Resend(0.1, 0.2), X0, 1.0, channel=LOSSY)
     with pytest.raises(InvalidArgumentError, match="acknowledgements"):
-        NCSCore(1, action_mode="broadcast", trigger="resend:0.1,0.2")
+        NCSCore(1, action_mode="broadcast", trigger="resend:0.1,0.2,0")
     with pytest.raises(InvalidArgumentError, match="observe_acks"):
         NCSCore(1, observe_acks=True, channel=LOSSY)
     g = navenv.graph.Graph(4, [0, 1, 2, 3], [1, 2, 3, 0], 1.0, directed=True)
@@ -227,3 +237,19 @@ def test_a_consensus_ring_runs_the_resend_rule_natively():
                            channel="delay:0.02+bernoulli:0.5+acks", seed=1)  # fmt: skip
     m = traj.metrics()
     assert not m["diverged"] and m["packets_lost"] > 0
+
+
+def test_the_shipped_lossy_front_is_current_and_searched_the_resend_rule():
+    from train import front as F
+
+    env = {"scenario": "paper", "channel": LOSSY + "+acks"}
+    path = F.default_front_path(env)
+    data = F.load_front(path, env)
+    assert "resend@native" in data["training"]["spaces"]
+    with pytest.raises(F.StaleFrontError, match="channel"):
+        F.load_front(path, {"scenario": "paper", "channel": LOSSY})
+    # Without acks the default spaces leave the re-sending rule out; with them it is in.
+    from train.families import default_spaces
+
+    assert "resend@native" not in default_spaces({"channel": LOSSY})
+    assert "resend@native" in default_spaces(env)

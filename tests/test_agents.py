@@ -70,7 +70,8 @@ def at_time(core, t, **fields):
 
 def test_event_threshold_mode_is_the_constant_action(thr_core):
     pol = EventTrigger(0.3).bind(thr_core)
-    assert pol.modes == ("threshold", "broadcast", "native") and not pol.needs_state
+    assert pol.modes == ("threshold", "broadcast", "native", "threshold_force")
+    assert not pol.needs_state
     obs = at_time(thr_core, 1.25, gap=[0.0, 0.5, -2.0, 0.29])
     a = pol.act(obs)
     assert a.shape == (1, N) and a.dtype == np.float32

@@ -246,7 +246,7 @@ def _cases() -> dict:
         "navenv.triggers.DynamicAssumptionError": lambda: _call(T.DynamicAssumptionError, "msg"),
         "navenv.triggers.make_trigger": lambda: _call(T.make_trigger, "event:0.4"),
         "navenv.triggers.Plugin": lambda: _call(T.Plugin, _plugin_rule, (0.1,)),
-        "navenv.triggers.Resend": lambda: _call(T.Resend, 0.1, 0.2),
+        "navenv.triggers.Resend": lambda: _call(T.Resend, 0.1, 0.2, 0.1),
         "navenv.triggers.register_trigger": lambda: _call(T.register_trigger, "kwargs_case",
                                                           _plugin_rule, ("eps",)),
         "navenv.triggers.on_register": lambda: _call(T.on_register, lambda name: None),
@@ -364,6 +364,13 @@ def _cases() -> dict:
         "agents.baselines.DecayingTrigger": lambda: _call(_obj("agents.baselines.DecayingTrigger"),
                                                           0.1, 0.5, 0.5),
         "agents.baselines.EventTrigger": lambda: _call(_obj("agents.baselines.EventTrigger"), 0.4),
+        "agents.baselines.ResendTrigger": lambda: _call(_obj("agents.baselines.ResendTrigger"),
+                                                        0.1, 0.2),
+        "agents.baselines.with_force": lambda: _call(_obj("agents.baselines.with_force"),
+                                                     np.zeros((1, 4)), np.zeros((1, 4), bool)),
+        "agents.baselines.unacked_after": lambda: _call(
+            _obj("agents.baselines.unacked_after"), np.zeros((1, 4, 14)),
+            _obj("navenv.env_core.NCSCore")(1, channel="acks", observe_acks=True).layout, 0.2),
         "agents.baselines.CombinedTrigger": lambda: _call(
             _obj("agents.baselines.CombinedTrigger"), 0.1, 0.5, 0.5, 0.2
         ),

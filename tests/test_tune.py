@@ -202,10 +202,10 @@ def test_kernel_trigger_code_is_pinned_to_its_semantics_version():
 # branches are unchanged (tests/test_codegen.py and the agreement tests pin their numbers).
 # 74bfe4d63d0a7848: the degree and ||(Lap yhat)_i|| of three branches in two inlined helpers
 # (the same operations in the same order), which the digest now covers.
-# fa9b9bc0d9fc4254: a branch for the re-sending kind (TRIG_RESEND) and the channel's
-# acknowledgements added; without acks the built-in kinds' code and numbers are unchanged.
+# 5b5545180f3d175e: a branch for the re-sending kind (TRIG_RESEND, with its state term) and
+# the channel's acknowledgements added; the other kinds' code and numbers are unchanged.
 PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "b6b9dbb5bc41ef8b", "74bfe4d63d0a7848",
-              "fa9b9bc0d9fc4254"}}
+              "5b5545180f3d175e"}}
 
 
 def test_the_level_slice_scales_only_the_threshold_level_and_holds_the_point():

@@ -138,7 +138,7 @@ FAMILIES: dict[str, Family] = {f.label: f for f in (
         Dim("beta", 1e-2, 1e2), Dim("delta", 0.0, 1.0, log=False), Dim("eta0", 1e-4, 10.0),
     )),
     # Re-sends an unacknowledged value after a timeout (a channel with acknowledgements).
-    Family("resend", "native", (Dim("eps", 0.01, 3.0), Dim("timeout", 0.02, 2.0)),
+    Family("resend", "native", (Dim("eps", 3e-3, 3.0), Dim("timeout", 0.02, 2.0), _SIGMA),
            needs_acks=True),
     # Held at decision instants: what threshold mode can express.
     Family("decaying", "threshold", (Dim("c0", 0.01, 2.0), _C1, _ALPHA)),
