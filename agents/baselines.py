@@ -291,8 +291,8 @@ class DynamicTrigger(TriggerPolicy):
 
 class ResendTrigger(TriggerPolicy):
     """The event rule (with the state-dependent term ``sigma``) that re-sends a value not
-    acknowledged within ``timeout`` (``navenv.triggers.Resend``). Native only: it reads the acknowledgements of a channel with
-    acks, which arrive inside the substep."""
+    acknowledged within ``timeout`` (``navenv.triggers.Resend``). Native only: it reads the
+    acknowledgements of a channel with acks, which arrive inside the substep."""
 
     family = "resend"
 
