@@ -7,7 +7,8 @@ hits both sides. Printed: every pair and the median of each side.
 
 - core (default): ``navenv.simulator.advance`` of the core row (paper scenario, B = 1024,
   500 substeps, Never and Event(0.4), one and two threads), best of 8 per process, in
-  agent-substeps/s;
+  agent-substeps/s, with both trees' generated steps compiled first (``NAVENV_SPECIALISE=0``
+  in the environment compares the generic kernels);
 - ``--compile``: the cold compile of ``simulate`` and an env step (``benchmarks.compile_times
   --what all``'s measurement) with empty numba and step caches, in seconds of CPU.
 
@@ -71,8 +72,8 @@ print(json.dumps({"cold compile, simulate and env (s of CPU)": time.process_time
 """
 
 
-def _run(tree: Path, code: str, fresh_caches: bool) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+def _run(tree: Path, code: str, fresh_caches: bool, **extra_env: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree), **extra_env}
     with tempfile.TemporaryDirectory() as numba_dir, tempfile.TemporaryDirectory() as step_dir:
         if fresh_caches:
             env.update(NUMBA_CACHE_DIR=numba_dir, NAVENV_CACHE_DIR=step_dir)
@@ -101,9 +102,12 @@ def main(argv=None) -> dict:
                   "process of each tree in turn"
                   + ("" if args.compile else " (first, the one-off compile of both trees: "
                      "1-3 min)"), flush=True)  # fmt: skip
-            if not args.compile:  # compile both once, outside the timings
-                _run(base, code, False)
-                _run(here, code, False)
+            if not args.compile:
+                # Compile both once, outside the timings, the generated steps included: they
+                # are cached per kernel source, and a tree whose steps are not cached yet would
+                # run the generic kernel until compiling them pays (5x slower here).
+                _run(base, code, False, NAVENV_SPECIALISE="1")
+                _run(here, code, False, NAVENV_SPECIALISE="1")
             for k in range(args.pairs):
                 for side, tree in (("base", base), ("this tree", here))[:: 1 if k % 2 == 0 else -1]:
                     sides[side].append(_run(tree, code, args.compile))
