@@ -37,3 +37,20 @@ def test_refuses_a_policy_without_a_base():
 
     with pytest.raises(InvalidArgumentError, match="not a residual policy"):
         record("event:0.1", 2, {"horizon": 1.0})
+
+
+def test_a_zero_residual_with_force_is_its_resend_rule(tmp_path):
+    from navenv.env_core import NCSCore
+    from train.behaviour import SIGNALS, record, summary
+    from train.es import MLP, ESConfig, _save
+
+    env = {"horizon": 1.0, "channel": "delay:0.05+bernoulli:0.5+acks", "observe_acks": True}
+    cfg = ESConfig(base="event:0.05", hidden=[4], force_timeout=0.1, env_kwargs=env,
+                   run_dir=str(tmp_path))  # fmt: skip
+    D = NCSCore(1, action_mode="threshold_force", **env).obs_dim
+    mlp = MLP([D, 4, 2])
+    _save(tmp_path, cfg, mlp, mlp.init(np.random.default_rng(0)), np.zeros(D), np.ones(D), D, [])
+    rows = record(f"torch:{tmp_path}", 4, env)
+    assert rows.shape[1] == 3 + len(SIGNALS)
+    f = summary(rows)["force"]
+    assert f["rule"] > 0 and f["forced"] == f["rule"] and f["added"] == f["dropped"] == 0

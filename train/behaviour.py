@@ -9,6 +9,12 @@ threshold, the disagreement ``||(Lap yhat)_i||`` of the values it holds, and the
 its neighbours' held values. The figure has one panel per signal (a 2-d histogram of the
 factor, with its median per bin); ``--json`` writes the binned medians and the Spearman
 correlation of the factor with each signal.
+
+A ``threshold_force`` policy (``train.es --force-timeout``) also records, per decision, whether
+it forced a broadcast and whether its base rule (a re-send where the latest value is
+unacknowledged ``timeout`` after it was sent) would have: the summary gives how often each
+happened, and how often the policy added a broadcast the rule would not make or dropped one it
+would.
 """
 
 from __future__ import annotations
@@ -33,10 +39,10 @@ class _Recorder(Policy):
     """Acts as ``policy`` and records the factor and the signals at every decision."""
 
     name = "behaviour-recorder"
-    modes = ("threshold",)
 
     def __init__(self, policy) -> None:
         self.policy = policy
+        self.modes = (policy.default_mode,)
         self.rows: list[np.ndarray] = []
 
     def bind(self, env):
@@ -47,21 +53,30 @@ class _Recorder(Policy):
     def _act(self, obs, state):
         b = self.binding
         act = self.policy.act(obs)
+        force = []
+        if b.action_mode == "threshold_force":
+            from agents.baselines import unacked_after
+
+            rule = unacked_after(obs, b.layout, self.policy.force_timeout)
+            force = [act[..., 1] > 0, rule]
+            act, full = act[..., 0], act
         base = self.policy.residual.policy.thresholds(obs)
         eps = b.eps_from_action(act)
         clipped = np.clip(base, b.eps_min, b.eps_max)
         age = (b.field(obs, "age").max(axis=-1) if "age" in b.layout.names
                else np.full(base.shape, np.nan))  # fmt: skip
         t = np.broadcast_to(b.time(obs)[:, None], base.shape)
-        self.rows.append(np.stack([np.log(eps / clipped), t, b.gap_inf(obs) / clipped,
-                                   b.lap_hat_inf(obs), age], axis=-1).reshape(-1, 5))  # fmt: skip
-        return act
+        cols = [np.log(eps / clipped), t, b.gap_inf(obs) / clipped, b.lap_hat_inf(obs), age, *force]
+        self.rows.append(np.stack(cols, axis=-1).reshape(-1, len(cols)))
+        return full if force else act
 
 
 def record(spec: str, episodes: int = 50, env_kwargs=None, *, seed: int = BEHAVIOUR_SEED,
            threads: int = 1) -> np.ndarray:  # fmt: skip
     """(decisions, 5): the log-factor and the four signals of ``SIGNALS`` of every agent at
-    every decision instant (after t = 0) of ``episodes`` episodes of the policy ``spec``."""
+    every decision instant (after t = 0) of ``episodes`` episodes of the policy ``spec``; a
+    ``threshold_force`` policy adds two columns, 1 where it forced a broadcast and 1 where its
+    base rule would have."""
     from agents.spec import make_policy
     from navenv.env_core import NCSCore
     from navenv.errors import InvalidArgumentError
@@ -73,7 +88,7 @@ def record(spec: str, episodes: int = 50, env_kwargs=None, *, seed: int = BEHAVI
             f"policy {spec!r}: not a residual policy (train.es --base); it has no analytic "
             "base to compare with"
         )
-    core = NCSCore(episodes, autoreset=False, action_mode="threshold", threads=threads,
+    core = NCSCore(episodes, autoreset=False, action_mode=policy.default_mode, threads=threads,
                    **(env_kwargs or {}))  # fmt: skip
     rec = _Recorder(policy)
     run_episodes(rec, core, seed)
@@ -100,6 +115,11 @@ def summary(rows: np.ndarray, bins: int = 12) -> dict:
     out = {"decisions": len(rows), "factor_median": float(np.median(np.exp(rows[:, 0]))),
            "factor_p05_p95": [float(np.exp(np.quantile(rows[:, 0], q))) for q in (0.05, 0.95)],
            "signals": {}}  # fmt: skip
+    if rows.shape[1] > 1 + len(SIGNALS):  # threshold_force: forced, and the rule's re-send
+        forced, rule = rows[:, -2] > 0.5, rows[:, -1] > 0.5
+        out["force"] = {"forced": float(forced.mean()), "rule": float(rule.mean()),
+                        "added": float((forced & ~rule).mean()),
+                        "dropped": float((rule & ~forced).mean())}  # fmt: skip
     for k, name in enumerate(SIGNALS, start=1):
         x = rows[:, k]
         ok = np.isfinite(x)
@@ -158,6 +178,11 @@ def main(argv=None) -> dict:
     out = summary(rows)
     print(f"{out['decisions']:,d} decisions: median factor {out['factor_median']:.3g} "
           f"(5-95 %: {out['factor_p05_p95'][0]:.3g}-{out['factor_p05_p95'][1]:.3g})")
+    if "force" in out:
+        f = out["force"]
+        print(f"  forced a broadcast at {100 * f['forced']:.1f} % of the decisions; the base "
+              f"rule's re-send at {100 * f['rule']:.1f} %; added {100 * f['added']:.2f} %, "
+              f"dropped {100 * f['dropped']:.2f} %")  # fmt: skip
     for name, s in out["signals"].items():
         meds = ", ".join("-" if m is None else f"{m:.2f}" for m in s["factor_median"])
         print(f"  {name}: Spearman {s['spearman']:+.2f}; median factor per quantile bin: {meds}")
