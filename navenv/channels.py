@@ -182,17 +182,20 @@ class Channel:
     def reverse_links(self, network) -> np.ndarray:
         """Index of link ``i -> j`` for every link ``j -> i`` (E,): where acknowledgements
         travel. Every link needs its reverse."""
-        index = {link: k for k, link in enumerate(links(network))}
-        out = np.empty(len(index), dtype=np.int64)
-        for (s, r), k in index.items():
-            if (r, s) not in index:
-                raise InvalidArgumentError(
-                    f"channel: acknowledgements travel on the reverse link, but link {(s, r)} "
-                    f"has no reverse {(r, s)}; use an undirected graph, or a channel without "
-                    "Acks()"
-                )
-            out[k] = index[(r, s)]
-        return out
+        pairs = np.array(links(network), dtype=np.int64).reshape(-1, 2)
+        N = network.N
+        key = pairs[:, 0] * N + pairs[:, 1]
+        want = pairs[:, 1] * N + pairs[:, 0]
+        order = np.argsort(key)
+        rev = order[np.minimum(np.searchsorted(key, want, sorter=order), max(len(key) - 1, 0))]
+        missing = np.flatnonzero(key[rev] != want)
+        if len(missing):
+            s, r = (int(v) for v in pairs[missing[0]])
+            raise InvalidArgumentError(
+                f"channel: acknowledgements travel on the reverse link, but link {(s, r)} "
+                f"has no reverse {(r, s)}; use an undirected graph, or a channel without Acks()"
+            )
+        return rev.astype(np.int64)
 
     @property
     def max_delay(self) -> float:

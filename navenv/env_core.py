@@ -764,23 +764,20 @@ class NCSCore:
         if st.chan is None:
             return {}
         rows = channel_rows(st, self.network)
-        src = self._link_src
-        out = {}
-        counted = [("packets_sent", "count"), ("packets_delivered", "delivered"),
-                   ("packets_lost", "lost")]
-        if self._ack_link is not None:
-            counted += [("acks_sent", "acks_sent"), ("acks_lost", "acks_lost")]
-        for key, name in counted:
-            per_link = st.CI[rows.ints(name)]  # (E, B)
+
+        def per_sender(name: str) -> np.ndarray:  # a per-link counter summed per sender (B, N)
             acc = np.zeros((self.N, self.B), dtype=np.int64)
-            np.add.at(acc, src, per_link)
-            out[key] = acc.T
+            np.add.at(acc, self._link_src, st.CI[rows.ints(name)])
+            return acc.T
+
+        out = {key: per_sender(name) for key, name in (
+            ("packets_sent", "count"), ("packets_delivered", "delivered"),
+            ("packets_lost", "lost"))}  # fmt: skip
         age = self._ages()  # (B, N, max_deg)
         deg = np.maximum(self._nb_mask.sum(axis=1), 1)
         out["held_age_mean"] = (age * self._nb_mask).sum(axis=2) / deg
-        # The held age's key before the acks', as info_keys orders them.
         if self._ack_link is not None:
-            out = {k: out[k] for k in (*CHANNEL_INFO_KEYS, *ACK_INFO_KEYS)}
+            out.update({key: per_sender(key) for key in ACK_INFO_KEYS})
         return out
 
     def _acked_links(self) -> np.ndarray:
