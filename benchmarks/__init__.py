@@ -15,6 +15,8 @@ machine is shared and noisy. The rows:
 ``ppo``        PPO env steps/s on this env vs PPO on CartPole-v1 (same sub-envs and network)
 ``torchrl``    agent-steps/s of the batched TorchRL env (B = 64) vs TorchRL's PettingZooWrapper
                around ``navenv.parallel_env()`` (both action modes; needs the extra ``torchrl``)
+``plugins``    a plug-in trigger rule (stateless, and with a state) and a compiled uncertainty
+               term vs the built-ins they equal, and a ``Callback`` term vs the compiled one
 =============  =================================================================================
 
 Results go to ``benchmarks/results/latest.md`` / ``latest.json`` and the scale plot to
@@ -22,6 +24,6 @@ Results go to ``benchmarks/results/latest.md`` / ``latest.json`` and the scale p
 only checks that the quick suite runs and writes finite numbers.
 """
 
-ROW_NAMES = ("env_api", "core", "scale", "reference", "compile", "ppo", "torchrl")
+ROW_NAMES = ("env_api", "core", "scale", "reference", "compile", "ppo", "torchrl", "plugins")
 
 __all__ = ["ROW_NAMES"]

@@ -700,6 +700,88 @@ def row_torchrl(s: Settings) -> RowResult:
     return row(s)
 
 
+# ------------------------------------------------------------------------------------------
+# plugins: a user's compiled trigger rule and uncertainty term against the built-ins
+# ------------------------------------------------------------------------------------------
+def row_plugins(s: Settings) -> RowResult:
+    from navenv import plugin_builtins as PB
+    from navenv import simulate
+    from navenv import triggers as T
+    from navenv import uncertainty as U
+    from navenv.scenarios import consensus, paper
+
+    def paper_ii_python(t, y):
+        return PB.paper_ii(t, y, np.zeros(0))
+
+    horizon = 2.0 if s.quick else 10.0
+    x0 = np.array([0.8, -1.2, 0.3, 1.5])
+    ring = consensus(6, "ring")
+    x6 = np.array([1.5, -2.0, 0.3, 2.2, -0.7, 0.9])
+    dyn = (0.02, 0.5, 1.0, 2.0, 0.5)
+    runs = {
+        "Event(0.1)": (paper(), T.Event(0.1), x0, horizon),
+        "Plugin event rule": (paper(), PB.event_plugin(0.1), x0, horizon),
+        "Dynamic": (ring, T.Dynamic(*dyn, 0.1), x6, horizon),
+        "Plugin dynamic rule": (ring, PB.dynamic_plugin(*dyn, 0.1), x6, horizon),
+        "PaperII": (paper("paper_II"), T.Event(0.1), x0, horizon),
+        "Compiled PaperII": (paper(PB.paper_ii_term()), T.Event(0.1), x0, horizon),
+        # The plain-Python integrator: a tenth of the horizon, scaled.
+        "Callback PaperII": (paper(U.Callback(paper_ii_python)), T.Event(0.1), x0,
+                             horizon / 10),
+    }
+
+    runs["PaperII, generic kernel"] = runs["PaperII"] + ("0",)
+
+    def case(args):
+        def run():
+            # NAVENV_SPECIALISE=0: the built-in term without the network's generated step.
+            before = os.environ.get("NAVENV_SPECIALISE")
+            if len(args) > 4:
+                os.environ["NAVENV_SPECIALISE"] = args[4]
+            try:
+                return timed(lambda: simulate(*args[:4])) * horizon / args[3]
+            finally:
+                if before is None:
+                    os.environ.pop("NAVENV_SPECIALISE", None)
+                else:
+                    os.environ["NAVENV_SPECIALISE"] = before
+
+        return run
+
+    for args in runs.values():  # compile or load every kernel and callback first
+        simulate(*args[:3], 0.1)
+    best = best_of({k: case(v) for k, v in runs.items()}, max(1, s.repeats))
+    res = RowResult()
+    # A call through an address costs something against an inlined built-in: a trigger rule
+    # is called at every check (0.3x the built-in's speed is the bar), an uncertainty term at
+    # every stage of the generic kernel (0.5x on that kernel; against the generated step,
+    # which inlines the built-in term with the network's constants, 0.1x). The compiled term
+    # must beat the plain-Python integrator by 10x or more.
+    for ours, peer, what, bar in (
+            ("Plugin event rule", "Event(0.1)", "paper, one copy", 0.3),
+            ("Plugin dynamic rule", "Dynamic", "ring of 6, one copy", 0.3),
+            ("Compiled PaperII", "PaperII, generic kernel", "paper, one copy", 0.5),
+            ("Compiled PaperII", "PaperII", "paper, one copy, peer's generated step", 0.1),
+            ("Compiled PaperII", "Callback PaperII", "paper, one copy", 10.0)):  # fmt: skip
+        res.entries.append(Entry(
+            "plugins", f"{ours} vs {peer}, {what}", ours=best[ours], unit="s per simulate",
+            peer=peer, peer_value=best[peer], higher_is_better=False,
+            target=f">= {bar:g}x the peer's speed", target_ratio=bar,
+            ratio_label="peer time / ours",
+        ))  # fmt: skip
+    res.data = {"seconds": best, "horizon_s": horizon}
+    res.notes.append(
+        f"navenv.simulate over {horizon:g} s at dt = 1e-3 (Event(0.1) unless named), best of "
+        "several interleaved runs. A plug-in rule is called through its C address where a "
+        "built-in is inlined; a Compiled uncertainty term runs the generic compiled "
+        "integrator where the built-in one is inlined into the network's generated step; a "
+        "Callback runs the plain-Python integrator (timed over a tenth of the horizon and "
+        "scaled). The plug-ins give the built-ins' broadcasts (tests/test_plugin_state.py, "
+        "tests/test_uncertainty_compiled.py)."
+    )
+    return res
+
+
 ROWS = {
     "env_api": row_env_api,
     "core": row_core,
@@ -708,4 +790,5 @@ ROWS = {
     "compile": row_compile,
     "ppo": row_ppo,
     "torchrl": row_torchrl,
+    "plugins": row_plugins,
 }

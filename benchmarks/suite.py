@@ -23,7 +23,7 @@ __all__ = ["main", "render_markdown"]
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results"
 #: Order in which rows run: the compile row's minutes-long cold compile goes last.
-RUN_ORDER = ("env_api", "core", "scale", "reference", "ppo", "torchrl", "compile")
+RUN_ORDER = ("env_api", "core", "scale", "reference", "ppo", "torchrl", "plugins", "compile")
 
 
 def _parse_rows(values: list[str] | None) -> list[str]:

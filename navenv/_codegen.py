@@ -112,10 +112,11 @@ def generate(network, batched: bool = False) -> str:
     pk = network.packed
     net = pk.net
     N, n, m, p, E, d = (int(v) for v in pk.dims)
-    M_row, M_col, M_val, P_row, P_col, P_val = net[:6]
-    c_out, c_base, c_val = net[6], net[7], net[16]
-    indptr, src, w = net[9], net[10], net[11]
-    plant_rows = net[17]
+    M_row, M_col, M_val = net.M_row, net.M_col, net.M_val
+    P_row, P_col, P_val = net.P_row, net.P_col, net.P_val
+    c_out, c_base, c_val = net.c_out, net.c_base, net.c_val
+    indptr, src, w = net.indptr, net.src, net.w
+    plant_rows = net.plant_rows
     S = N * d
     nm = N * m
     lo = _kernel.local_offsets(n, m, p)
@@ -323,8 +324,8 @@ def step_function(network, substeps: int = 0, *, force: bool = False, batched: b
     kernel is used.
     """
     mode = os.environ.get("NAVENV_SPECIALISE", "auto")
-    if mode == "0" or _kernel._PURE:
-        return None
+    if mode == "0" or _kernel._PURE or (network.packed.terms[:, 0] == _kernel.UNC_PLUGIN).any():
+        return None  # a compiled user term is called at its address, never inlined
     # The key is content (the source's hash), so it may travel with a pickled network; the
     # compiled function (an address in this process) stays in this module.
     memos = network.__dict__.get("_navenv_step_key")

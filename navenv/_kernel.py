@@ -24,6 +24,7 @@ Layout (rows x copies), N agents with n states, m outputs/inputs, p controller s
 """
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
@@ -48,13 +49,18 @@ if _PURE:
     _batch_step_at = _step_at
 
     def _rule_at(address):
-        """A plug-in rule's Python form (the plain build calls it where the compiled build
-        calls the rule's C address)."""
-        from navenv.triggers import plugin_rule_at
+        """A plug-in's Python form (the plain build calls it where the compiled build calls
+        the C address): a trigger rule, or an uncertainty term (``_unc_at``)."""
+        from navenv._callbacks import python_form_at
 
-        return plugin_rule_at(address)
+        return python_form_at(address)
+
+    _unc_at = _rule_at
 
     def _borrowed(a):
+        return a
+
+    def _ptr(a):  # the plain build's rules take the arrays themselves
         return a
 
 else:
@@ -99,10 +105,19 @@ else:
     # integer) rather than the cfunc object, whose typing costs ~40 µs of Python per call.
     _step_at = _function_at(STEP_SIGNATURE)
     _batch_step_at = _function_at(BATCH_STEP_SIGNATURE)
-    # A plug-in trigger rule (navenv.triggers.Plugin): phi = rule(t, gap, time since the
-    # broadcast, ||(Lap yhat)_i||_inf, p0, p1, p2, p3), the agent's PLUGIN_PARAMS parameters.
-    RULE_SIGNATURE = types.float64(*(types.float64,) * 8)
+    # A plug-in trigger's rule or derivative (navenv.triggers.Plugin): f(signals, params), the
+    # N_SIGNALS signals of one agent and its PLUGIN_PARAMS parameters.
+    RULE_SIGNATURE = types.float64(_F64P, _F64P)
     _rule_at = _function_at(RULE_SIGNATURE)
+    # A compiled uncertainty term (navenv.uncertainty.Compiled): term(t, y (N m), params,
+    # out (N n)) writes Delta_i(t, y)_r of one copy into out.
+    UNC_SIGNATURE = types.void(types.float64, _F64P, _F64P, _F64P)
+    _unc_at = _function_at(UNC_SIGNATURE)
+
+    @numba.njit(inline="always")
+    def _ptr(a):
+        # The data pointer of a contiguous array, for a C callback.
+        return a.ctypes
 
     @intrinsic
     def _borrowed(typingctx, arr):
@@ -122,6 +137,18 @@ else:
         return arr(arr), codegen
 
 
+#: The network as the kernel reads it (``Network.packed.net``), every field an array:
+#: ``M_*`` and ``P_*`` the nonzeros (row, column, value) of each agent's own loop ``M_i`` and of
+#: its coupling to the neighbour sums ``P_i``; ``c_out``, ``c_base``, ``c_val`` the nonzeros of
+#: the output maps (output row, state row, value) and ``C`` (N, m, n) the maps themselves;
+#: ``indptr``, ``src``, ``w`` the in-links of each receiver (CSR: sender and weight);
+#: ``out_ptr``, ``out_link`` the out-links of each sender (CSR over the link index); ``R``, ``k``
+#: the affine map from held values to each agent's constant input (``_refresh_constant``);
+#: ``plant_rows`` the rows of the real plants in X. A named tuple is the same object to numba as
+#: the positional tuple it replaces, so the kernel's code and speed do not change.
+KernelNet = namedtuple("KernelNet", "M_row M_col M_val P_row P_col P_val c_out c_base C indptr src w out_ptr out_link R k c_val plant_rows")
+
+
 # Trigger kinds (navenv.triggers maps its classes onto these).
 TRIG_NONE = 0
 TRIG_PERIODIC = 1
@@ -131,8 +158,30 @@ TRIG_STATE = 4
 TRIG_CENTRAL = 5
 TRIG_COMBINED = 6
 TRIG_DYNAMIC = 7
-TRIG_PLUGIN = 8  # a compiled rule called through its C address (trig[3])
-PLUGIN_PARAMS = 4  # rows of Q per agent for TRIG_PLUGIN
+# A compiled rule called through its C address (trig[3]); with an internal state, its
+# derivative's address is trig[4] (0: none). Rows of Q per agent: PLUGIN_PARAMS parameters, then
+# the state at the start of the current piece and at the end of the piece being tried (as the
+# dynamic trigger's eta).
+TRIG_PLUGIN = 8
+PLUGIN_PARAMS = 6
+PLUGIN_STATE = 6
+PLUGIN_TRIAL = 7
+PLUGIN_ROWS = 8
+# The signals a plug-in's rule and derivative read, by index (``navenv.triggers.PLUGIN_SIGNALS``
+# names them): time, the gap's inf-norm, the time since the broadcast, ||(Lap yhat)_i||_inf, the
+# gap's squared 2-norm, the held spread sum_j a_ij ||yhat_i - yhat_(j->i)||_2^2, the weighted
+# degree, 1 if the latest value is acknowledged on every out-link by now (always, without
+# acknowledgements) else 0, and the internal state.
+SIG_T = 0
+SIG_GAP = 1
+SIG_SINCE = 2
+SIG_LAP = 3
+SIG_GAP_SQ = 4
+SIG_SPREAD = 5
+SIG_DEGREE = 6
+SIG_ACKED = 7
+SIG_STATE = 8
+N_SIGNALS = 9
 # The event rule with re-sending: rows eps, timeout, sigma per agent (threshold
 # eps + sigma ||(Lap yhat)_i||_inf); it reads the acknowledgements.
 TRIG_RESEND = 9
@@ -159,6 +208,9 @@ UNC_LINEAR = 2
 UNC_COUPLING = 3
 UNC_PAPER_I = 4
 UNC_PAPER_II = 5
+# A compiled term of the user's (navenv.uncertainty.Compiled): its C callback's address in the
+# table's third column, its parameter count in the fourth.
+UNC_PLUGIN = 6
 
 ACT_IDENTITY = 0
 ACT_SQUARE = 1
@@ -309,6 +361,9 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, nb, callback):
                 D[oD + 1, b] += x2 + x3 * x3 - x4 * x4 * x4
                 D[oD + 2, b] += x2 * x2 + x3 * x3 + x4 * x4
                 D[oD + 3, b] += x3 + x4
+        elif code == UNC_PLUGIN:
+            # A call, not inlined: the uncertainty is inlined wherever the dynamics are.
+            _plugin_uncertainty(ts, Y, D, oD, Q, terms[k, 2], qo, terms[k, 3], dims, b0, nb)
     if callback is not None:
         # Pure-Python build only (numba prunes this branch when callback is None).
         for b in range(b0, b0 + nb):
@@ -320,6 +375,25 @@ def uncertainty(ts, Y, D, oD, Q, terms, dims, indptr, src, w, b0, nb, callback):
             for i in range(N):
                 for r in range(n):
                     D[oD + i * n + r, b] += extra[i, r]
+
+
+@jit()
+def _plugin_uncertainty(ts, Y, D, oD, Q, address, qo, size, dims, b0, nb):
+    # D += a compiled user term, copy by copy: its outputs and parameters gathered into
+    # contiguous arrays for the callback.
+    N, n, m = dims[0], dims[1], dims[2]
+    term = _unc_at(address)
+    y = np.empty(N * m)
+    par = np.empty(max(size, 1))
+    out = np.empty(N * n)
+    for b in range(b0, b0 + nb):
+        for r in range(N * m):
+            y[r] = Y[r, b]
+        for r in range(size):
+            par[r] = Q[qo + r, b]
+        term(ts[b], _ptr(y), _ptr(par), _ptr(out))
+        for r in range(N * n):
+            D[oD + r, b] += out[r]
 
 
 @jit(inline="always")
@@ -346,11 +420,11 @@ def rhs(ts, X, dX, H, Q, W, net, dims, terms, b0, nb, callback):
     (updated at each broadcast) and the uncertainty on the plant rows. Every loop is flat over
     precomputed nonzeros, in a fixed order.
     """
-    M_row, M_col, M_val = net[0], net[1], net[2]
-    P_row, P_col, P_val = net[3], net[4], net[5]
-    c_out, c_base, c_val = net[6], net[7], net[16]
-    indptr, src, w = net[9], net[10], net[11]
-    plant_rows = net[17]
+    M_row, M_col, M_val = net.M_row, net.M_col, net.M_val
+    P_row, P_col, P_val = net.P_row, net.P_col, net.P_val
+    c_out, c_base, c_val = net.c_out, net.c_base, net.c_val
+    indptr, src, w = net.indptr, net.src, net.w
+    plant_rows = net.plant_rows
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     lo = local_offsets(n, m, p)
     o_cv = held_offsets(N, m, d)[3]
@@ -505,7 +579,7 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
     ``G`` is scratch of shape (3, B). Inlined where it is used: a call passes its arguments (the
     18 arrays of ``net`` among them) by value, ~120 ns for one copy, more than the check.
     """
-    Cm, indptr, src, w = net[8], net[9], net[10], net[11]
+    Cm, indptr, src, w = net.C, net.indptr, net.src, net.w
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     o_xs = local_offsets(n, m, p)[2]
     o_own, o_agg, o_tl = held_offsets(N, m, d)[:3]
@@ -635,25 +709,108 @@ def _resend_phi(tt, X, H, Q, b0, nb, Cm, indptr, w, dims, trig, PHI, G, agents, 
             PHI[i, b] = phi
 
 
+@jit(inline="always")
+def _plugin_signals(t, X, H, Q, b, i, deg, Cm, indptr, w, dims, r, S):
+    """S[:N_SIGNALS] = agent i's signals in copy b at time t with the navigators of X (the
+    state signal: the trial slot, the state at the end of the piece being tried)."""
+    N, n, m, p, d, E = dims[0], dims[1], dims[2], dims[3], dims[5], dims[4]
+    o_xs = local_offsets(n, m, p)[2]
+    o_own, o_agg, o_tl, _, o_held = held_offsets(N, m, d)
+    gi = 0.0
+    g2 = 0.0
+    for c in range(m):
+        g = _ys(X, Cm, i, c, d, o_xs, n, b) - H[o_own + i * m + c, b]
+        gi = max(gi, abs(g))
+        g2 += g * g
+    _plugin_common(t, H, Q, b, i, deg, indptr, w, m, o_own, o_agg, o_tl, o_held,
+                   acked_row(N, m, d, E), r, S)
+    S[SIG_GAP] = gi
+    S[SIG_GAP_SQ] = g2
+    S[SIG_STATE] = Q[r + PLUGIN_TRIAL, b]
+
+
+@jit(inline="always")
+def _plugin_common(t, H, Q, b, i, deg, indptr, w, m, o_own, o_agg, o_tl, o_held, o_ak, r, S):
+    # The signals that are constant on a piece but for the time (and the acknowledgement,
+    # which arrives at a known instant), and the parameters into S[N_SIGNALS:].
+    S[SIG_T] = t
+    S[SIG_SINCE] = t - H[o_tl + i, b]
+    S[SIG_LAP] = _lap_hat_inf(H, i, b, deg, m, o_own, o_agg)
+    S[SIG_SPREAD] = _held_spread(i, b, H, indptr, w, m, o_own, o_held)
+    S[SIG_DEGREE] = deg
+    S[SIG_ACKED] = 1.0 if H[o_ak + i, b] <= t else 0.0
+    for k in range(PLUGIN_PARAMS):
+        S[N_SIGNALS + k] = Q[r + k, b]
+
+
 @jit()
 def _plugin_phi(tt, X, H, Q, b0, nb, Cm, indptr, w, dims, trig, PHI, G, agents, na):
     """``trigger_phi`` of a plug-in rule (TRIG_PLUGIN): its C callback at ``trig[3]`` with the
-    time, the gap, the time since the last broadcast, ``||(Lap yhat)_i||_inf`` and the agent's
-    PLUGIN_PARAMS rows of Q."""
-    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
-    o_xs = local_offsets(n, m, p)[2]
-    o_own, o_agg, o_tl = held_offsets(N, m, d)[:3]
+    agent's signals and its PLUGIN_PARAMS rows of Q."""
     qo = trig[1]
     rule = _rule_at(trig[3])
+    S = np.empty(N_SIGNALS + PLUGIN_PARAMS)
+    sig, par = S[:N_SIGNALS], S[N_SIGNALS:]
     for j in range(na):
         i = agents[j]
         deg = _degree(indptr, w, i)
-        _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
         for b in range(b0, b0 + nb):
-            lv = _lap_hat_inf(H, i, b, deg, m, o_own, o_agg)
-            r = qo + PLUGIN_PARAMS * i
-            PHI[i, b] = rule(tt[b], G[0, b], tt[b] - H[o_tl + i, b], lv, Q[r, b], Q[r + 1, b],
-                             Q[r + 2, b], Q[r + 3, b])
+            r = qo + PLUGIN_ROWS * i
+            _plugin_signals(tt[b], X, H, Q, b, i, deg, Cm, indptr, w, dims, r, S)
+            PHI[i, b] = rule(_ptr(sig), _ptr(par))
+
+
+@jit()
+def _plugin_state(tb, X0, X1, h, H, Q, b0, nb, net, dims, trig, agents, na):
+    """The trial slot of a plug-in's internal state after a piece of length h from X0 (time
+    tb[b]) to X1, for the agents ``agents[:na]``: one classical RK4 step of
+    ``state' = derivative(signals, params)``. Along the piece the navigator outputs are taken
+    linear in time between their values in X0 and X1 (exact for single-integrator navigators,
+    whose input is constant between broadcasts; second order otherwise), the held values are
+    constant (they change only at a piece's ends) and the acknowledgement flag is read at each
+    stage's time."""
+    Cm, indptr, w = net.C, net.indptr, net.w
+    N, n, m, p, d, E = dims[0], dims[1], dims[2], dims[3], dims[5], dims[4]
+    o_xs = local_offsets(n, m, p)[2]
+    o_own, o_agg, o_tl, _, o_held = held_offsets(N, m, d)
+    o_ak = acked_row(N, m, d, E)
+    qo = trig[1]
+    deriv = _rule_at(trig[4])
+    S = np.empty(N_SIGNALS + PLUGIN_PARAMS)
+    sig, par = S[:N_SIGNALS], S[N_SIGNALS:]
+    g0 = np.empty(m)
+    dg = np.empty(m)
+    for j in range(na):
+        i = agents[j]
+        deg = _degree(indptr, w, i)
+        for b in range(b0, b0 + nb):
+            r = qo + PLUGIN_ROWS * i
+            y = Q[r + PLUGIN_STATE, b]
+            if h == 0.0:
+                Q[r + PLUGIN_TRIAL, b] = y
+                continue
+            for c in range(m):
+                own = H[o_own + i * m + c, b]
+                g0[c] = _ys(X0, Cm, i, c, d, o_xs, n, b) - own
+                dg[c] = _ys(X1, Cm, i, c, d, o_xs, n, b) - own - g0[c]
+            k_sum = 0.0
+            k = 0.0
+            for stage in range(4):
+                x = 0.0 if stage == 0 else (1.0 if stage == 3 else 0.5)
+                _plugin_common(tb[b] + x * h, H, Q, b, i, deg, indptr, w, m, o_own, o_agg, o_tl,
+                               o_held, o_ak, r, S)
+                gi = 0.0
+                g2 = 0.0
+                for c in range(m):
+                    g = g0[c] + x * dg[c]
+                    gi = max(gi, abs(g))
+                    g2 += g * g
+                S[SIG_GAP] = gi
+                S[SIG_GAP_SQ] = g2
+                S[SIG_STATE] = y + x * h * k
+                k = deriv(_ptr(sig), _ptr(par))
+                k_sum += k if stage == 0 or stage == 3 else 2.0 * k
+            Q[r + PLUGIN_TRIAL, b] = y + h / 6.0 * k_sum
 
 
 @jit()
@@ -681,7 +838,7 @@ def _dynamic_eta(X0, X1, h, H, Q, b0, nb, net, dims, qo, agents, na):
     eta(h) = exp(-beta h) eta(0) + delta h int_0^1 exp(-beta h (1 - x)) S(x h) dx, the integral
     by four-point Gauss-Legendre (its error is of order (beta h)^8 / 8!: none at double precision
     for beta h << 1)."""
-    Cm, indptr, w = net[8], net[9], net[11]
+    Cm, indptr, w = net.C, net.indptr, net.w
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     o_xs = local_offsets(n, m, p)[2]
     o_own, o_held = held_offsets(N, m, d)[0], held_offsets(N, m, d)[4]
@@ -717,18 +874,39 @@ def _dynamic_eta(X0, X1, h, H, Q, b0, nb, net, dims, qo, agents, na):
             Q[r + DYN_TRIAL, b] = math.exp(-beh) * eta + Q[r + 4, b] * h * acc
 
 
+@jit(inline="always")
+def _stateful(trig):
+    # The trigger has an internal state that the integrator carries along each piece.
+    return trig[0] == TRIG_DYNAMIC or (trig[0] == TRIG_PLUGIN and trig[4] != 0)
+
+
+@jit(inline="always")
+def _trial_state(tb, X0, X1, h, H, Q, b0, nb, net, dims, trig, agents, na):
+    # The internal state's trial slot after a piece of length h from X0 (at time tb[b], where
+    # the state is its current slot) to X1.
+    if trig[0] == TRIG_DYNAMIC:
+        _dynamic_eta(X0, X1, h, H, Q, b0, nb, net, dims, trig[1], agents, na)
+    else:
+        _plugin_state(tb, X0, X1, h, H, Q, b0, nb, net, dims, trig, agents, na)
+
+
 @jit()
-def _accept_eta(Q, b, qo, N):
-    # The piece that ends at the trial state is taken: its eta becomes the current one.
+def _accept_state(Q, b, trig, N):
+    # The piece that ends at the trial state is taken: its internal state becomes the current
+    # one.
+    qo = trig[1]
+    rows, cur, trial = DYN_ROWS, DYN_ETA, DYN_TRIAL
+    if trig[0] == TRIG_PLUGIN:
+        rows, cur, trial = PLUGIN_ROWS, PLUGIN_STATE, PLUGIN_TRIAL
     for i in range(N):
-        r = qo + DYN_ROWS * i
-        Q[r + DYN_ETA, b] = Q[r + DYN_TRIAL, b]
+        r = qo + rows * i
+        Q[r + cur, b] = Q[r + trial, b]
 
 
 @jit()
 def _refresh_constant(i, b, H, net, dims):
     # c_i = R_i [own_i; agg_i] + k_i: the navigator's and DOB's input from held values.
-    R, kvec = net[14], net[15]
+    R, kvec = net.R, net.k
     N, m, d = dims[0], dims[2], dims[5]
     o_own, o_agg, _, o_cv, _ = held_offsets(N, m, d)
     for r in range(d):
@@ -894,13 +1072,13 @@ def _ack(e, b, t, latest, H, net, dims, chan, CF, CI):
         CI[i_al + e, b] += 1
     elif latest:
         CF[o_ak + e, b] = t + delay
-        _acked_all(net[10][e], b, H, net, dims, chan, CF)
+        _acked_all(net.src[e], b, H, net, dims, chan, CF)
 
 
 @jit()
 def _acked_all(i, b, H, net, dims, chan, CF):
     # H's acked row of agent i: the latest of its out-links' acknowledgement instants.
-    out_ptr, out_link = net[12], net[13]
+    out_ptr, out_link = net.out_ptr, net.out_link
     N, m, E, d = dims[0], dims[2], dims[4], dims[5]
     o_ak = channel_offsets(E, chan[2][0], m)[14]
     last = 0.0
@@ -914,7 +1092,7 @@ def _acked_all(i, b, H, net, dims, chan, CF):
 @jit()
 def _resum(rcv, b, H, net, dims):
     # Receivers re-sum their held values in link order, so the sum never depends on history.
-    indptr, w = net[9], net[11]
+    indptr, w = net.indptr, net.w
     N, m, d = dims[0], dims[2], dims[5]
     o_agg, o_held = held_offsets(N, m, d)[1], held_offsets(N, m, d)[4]
     for c in range(m):
@@ -932,7 +1110,7 @@ def broadcast(i, b, t, X, H, net, dims, chan, CF, CI, ev, ev_count):
     The own value (own-broadcast form) is the value as sent. Each out-link gets it now (ideal
     channel, and every broadcast at t = 0: the initial state is common knowledge) or through
     the channel model."""
-    Cm, indptr, out_ptr, out_link = net[8], net[9], net[12], net[13]
+    Cm, indptr, out_ptr, out_link = net.C, net.indptr, net.out_ptr, net.out_link
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     o_xs = local_offsets(n, m, p)[2]
     o_own, _, o_tl, _, o_held = held_offsets(N, m, d)
@@ -978,7 +1156,7 @@ def deliver_due(b, t, H, net, dims, chan, CF, CI, ev, ev_count):
     i_hd, i_ln, i_dv = co[6], co[7], co[10]
     if CF[o_tn, b] > t:
         return
-    indptr, src = net[9], net[10]
+    indptr, src = net.indptr, net.src
     N, d = dims[0], dims[5]
     o_tl, o_held = held_offsets(N, m, d)[2], held_offsets(N, m, d)[4]
     acks = chan[2][1] != 0
@@ -1149,7 +1327,7 @@ def _navigator_step(i, b, s, X, Xn, H, net, dims, Kn, q):
     ``rk4`` restricted to those rows: the same operations in the same order, the same numbers.
     The event locator uses it to find an agent's crossing without integrating the whole copy.
     """
-    M_row, M_col, M_val = net[0], net[1], net[2]
+    M_row, M_col, M_val = net.M_row, net.M_col, net.M_val
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     o_cv = held_offsets(N, m, d)[3]
     r0 = i * d + local_offsets(n, m, p)[2]
@@ -1224,9 +1402,8 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     # is local (an agent's function depends on its own navigator and held values only).
     reads_x = trig[0] != TRIG_PERIODIC
     local = trig[0] != TRIG_CENTRAL
-    # The dynamic trigger's eta is integrated along each piece (``_dynamic_eta``).
-    dynamic = trig[0] == TRIG_DYNAMIC
-    qo = trig[1]
+    # A trigger's internal state is integrated along each piece (``_trial_state``).
+    stateful = _stateful(trig)
     full = have_full
     for _piece in range(1000000):
         if channel and CF[o_tn, b] <= t + ttol:
@@ -1241,8 +1418,9 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
         if continuous:
             if full == 0 and reads_x:
                 _navigators_step(b, h, X, Xn, H, net, dims, every, N, Kn)
-            if dynamic:
-                _dynamic_eta(X, Xn, h, H, Q, b, ONE, net, dims, qo, every, N)
+            if stateful:
+                tb[b] = t  # the piece's start, for a plug-in's state
+                _trial_state(tb, X, Xn, h, H, Q, b, ONE, net, dims, trig, every, N)
             gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
             if gc != gc:
                 return False  # only a non-finite navigator makes a trigger function NaN
@@ -1256,8 +1434,8 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                     # Called here, not through a helper, so that no array changes hands
                     # (refcounts).
                     fast(t, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
-                         terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes,
-                         net[11].ctypes)
+                         terms.ctypes, dims.ctypes, net.indptr.ctypes, net.src.ctypes,
+                         net.w.ctypes)
                 elif fast_on == 2:
                     batch(tb.ctypes, h, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
                           X.shape[1], terms.ctypes, scr.ctypes, b, 1)
@@ -1266,9 +1444,9 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                 _finite(Xn, xmax, b, 1, ok)
                 if not ok[b]:
                     return False
-            if dynamic:
-                _dynamic_eta(X, Xn, h, H, Q, b, ONE, net, dims, qo, every, N)
-                _accept_eta(Q, b, qo, N)
+            if stateful:
+                _trial_state(tb, X, Xn, h, H, Q, b, ONE, net, dims, trig, every, N)
+                _accept_state(Q, b, trig, N)
             for r in range(X.shape[0]):
                 X[r, b] = Xn[r, b]
             t = t + h
@@ -1289,8 +1467,8 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                     cand[nc] = i
                     nc += 1
             agents = cand
-        if dynamic:
-            _dynamic_eta(X, X, 0.0, H, Q, b, ONE, net, dims, qo, agents, nc)
+        if stateful:
+            _trial_state(tb, X, X, 0.0, H, Q, b, ONE, net, dims, trig, agents, nc)
         ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, nc)
         a = 0.0
         c = h
@@ -1308,8 +1486,8 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
             # Only the agents' navigator rows of Xn are meaningful here (none for a time rule).
             if reads_x:
                 _navigators_step(b, s, X, Xn, H, net, dims, agents, nc, Kn)
-            if dynamic:
-                _dynamic_eta(X, Xn, s, H, Q, b, ONE, net, dims, qo, agents, nc)
+            if stateful:
+                _trial_state(tb, X, Xn, s, H, Q, b, ONE, net, dims, trig, agents, nc)
             # _phi_at rather than trigger_phi inlined here: one copy of its body fewer, for a
             # call per iteration.
             gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, nc)
@@ -1329,7 +1507,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
         tb[b] = t
         if fast_on == 1:
             fast(t, c, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], W.ctypes,
-                 terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes, net[11].ctypes)
+                 terms.ctypes, dims.ctypes, net.indptr.ctypes, net.src.ctypes, net.w.ctypes)
         elif fast_on == 2:
             batch(tb.ctypes, c, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], X.shape[1],
                   terms.ctypes, scr.ctypes, b, 1)
@@ -1338,10 +1516,10 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
         _finite(Xn, xmax, b, 1, ok)
         if not ok[b]:
             return False
-        if dynamic:
+        if stateful:
             # eta at the instant; the trial then equals it, as _phi_at at h = 0 needs.
-            _dynamic_eta(X, Xn, c, H, Q, b, ONE, net, dims, qo, every, N)
-            _accept_eta(Q, b, qo, N)
+            _trial_state(tb, X, Xn, c, H, Q, b, ONE, net, dims, trig, every, N)
+            _accept_state(Q, b, trig, N)
         for r in range(X.shape[0]):
             X[r, b] = Xn[r, b]
         t = t + c
@@ -1371,14 +1549,13 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
     S = X.shape[0]
     B = X.shape[1]
     kind = trig[0]
-    qo = trig[1]
-    dynamic = kind == TRIG_DYNAMIC
+    stateful = _stateful(trig)
     sample_every = trig[2]
     continuous = kind != TRIG_NONE and sample_every == 0
     channel = CF.shape[0] > 0
     o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
     ttol = TIME_TOL_REL * dt
-    Cm = net[8]
+    Cm = net.C
     PHI = np.empty((N, B))
     G = np.empty((3, B))
     tt = np.empty(B)
@@ -1428,8 +1605,8 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
         if ahead:
             if kind != TRIG_PERIODIC:
                 _navigators_step(b0, dt, X, Xn, H, net, dims, every, N, Kn)
-            if dynamic:
-                _dynamic_eta(X, Xn, dt, H, Q, np.int64(b0), ONE, net, dims, qo, every, N)
+            if stateful:
+                _trial_state(tb, X, Xn, dt, H, Q, np.int64(b0), ONE, net, dims, trig, every, N)
             # _phi_at, not trigger_phi inlined here: one copy of its body fewer.
             top = _phi_at(tt[b0], Xn, H, Q, np.int64(b0), net, dims, trig, lapnorm, dt, PHI, G,
                           tt, every, N)
@@ -1438,8 +1615,8 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
         if not ahead or fired[b0] == 0:
             if fast_on == 1:
                 fast(tb[b0], dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0],
-                     W.ctypes, terms.ctypes, dims.ctypes, net[9].ctypes, net[10].ctypes,
-                     net[11].ctypes)
+                     W.ctypes, terms.ctypes, dims.ctypes, net.indptr.ctypes, net.src.ctypes,
+                     net.w.ctypes)
             elif fast_on == 2:
                 batch(tb.ctypes, dt, X.ctypes, Xn.ctypes, H.ctypes, Q.ctypes, Q.shape[0], B,
                       terms.ctypes, scr.ctypes, b0, nb)
@@ -1447,8 +1624,9 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
                 rk4(tb, dt, X, Xn, K, Xs, ts, H, Q, W, net, dims, terms, np.int64(b0),
                     np.int64(nb), callback)
             _finite(Xn, xmax, b0, nb, ok)
-            if dynamic and not ahead:
-                _dynamic_eta(X, Xn, dt, H, Q, np.int64(b0), np.int64(nb), net, dims, qo, every, N)
+            if stateful and not ahead:
+                _trial_state(tb, X, Xn, dt, H, Q, np.int64(b0), np.int64(nb), net, dims, trig,
+                             every, N)
         if continuous and not ahead:
             trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, every, N)
             for b in range(b0, b0 + nb):
@@ -1466,10 +1644,10 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
         for r in range(S):
             for b in range(b0, b0 + nb):
                 X[r, b] = Xn[r, b] if take[b] else X[r, b]
-        if dynamic:
+        if stateful:
             for b in range(b0, b0 + nb):
                 if take[b]:
-                    _accept_eta(Q, b, qo, N)
+                    _accept_state(Q, b, trig, N)
         for b in range(b0, b0 + nb):
             stepped[b] = 0
             if status[b] != ST_RUNNING:
@@ -1494,8 +1672,8 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
             stepped[b] = 1
             if kind != TRIG_NONE and sample_every > 0 and kstep[b] % sample_every == 0:
                 t1 = kstep[b] * dt
-                if dynamic:
-                    _dynamic_eta(X, X, 0.0, H, Q, b, ONE, net, dims, qo, every, N)
+                if stateful:
+                    _trial_state(tb, X, X, 0.0, H, Q, b, ONE, net, dims, trig, every, N)
                 _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
                 _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
         _errors(X, b0, nb, dims, Cm, E, G)
@@ -1588,11 +1766,12 @@ def _borrow(X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_a
 
 @jit(inline="always")
 def _borrow_net(net):
-    return (_borrowed(net[0]), _borrowed(net[1]), _borrowed(net[2]), _borrowed(net[3]),
-            _borrowed(net[4]), _borrowed(net[5]), _borrowed(net[6]), _borrowed(net[7]),
-            _borrowed(net[8]), _borrowed(net[9]), _borrowed(net[10]), _borrowed(net[11]),
-            _borrowed(net[12]), _borrowed(net[13]), _borrowed(net[14]), _borrowed(net[15]),
-            _borrowed(net[16]), _borrowed(net[17]))
+    return KernelNet(
+        _borrowed(net.M_row), _borrowed(net.M_col), _borrowed(net.M_val), _borrowed(net.P_row),
+        _borrowed(net.P_col), _borrowed(net.P_val), _borrowed(net.c_out), _borrowed(net.c_base),
+        _borrowed(net.C), _borrowed(net.indptr), _borrowed(net.src), _borrowed(net.w),
+        _borrowed(net.out_ptr), _borrowed(net.out_link), _borrowed(net.R), _borrowed(net.k),
+        _borrowed(net.c_val), _borrowed(net.plant_rows))
 
 
 @jit()

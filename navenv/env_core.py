@@ -847,7 +847,7 @@ class NCSCore:
             )
         if not np.all(np.isfinite(arr)):
             raise InvalidArgumentError("params: every trigger parameter must be finite")
-        full = type(trig).kernel_rows(arr) if hasattr(type(trig), "kernel_rows") else arr
+        full = trig.kernel_rows(arr) if hasattr(trig, "kernel_rows") else arr
         self._trigger_q = np.ascontiguousarray(full.reshape(self.B, -1).T)
         if self.state is not None:
             self.state.Q[: self._trig_rows] = self._trigger_q

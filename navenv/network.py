@@ -13,6 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
+from navenv._kernel import KernelNet
 from navenv.algorithms import Algorithm, AlgorithmMatrices, Consensus
 from navenv.dynamics import AgentMatrices, agent_matrices, local_layout
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError, StepSizeError
@@ -25,9 +26,9 @@ __all__ = ["Network", "Packed"]
 
 @dataclass(frozen=True)
 class Packed:
-    """What the integrator needs: a tuple of arrays, the dimensions and the term table."""
+    """What the integrator needs: the network's arrays, the dimensions and the term table."""
 
-    net: tuple
+    net: KernelNet
     dims: np.ndarray  # (N, n, m, p, E, d)
     terms: np.ndarray  # (terms, 4): code, row offset in Q, activation, relative
     n_unc_params: int
@@ -215,7 +216,7 @@ class Network:
         out_ptr = np.zeros(N + 1, dtype=np.int64)
         np.cumsum(np.bincount(g.src, minlength=N), out=out_ptr[1:])
         C = np.ascontiguousarray(np.stack([x.C for x in self.models]), dtype=np.float64)
-        net = (
+        net = KernelNet(
             *flat(am.M), *flat(am.P), c_out, c_base, C,
             # Fresh writeable copies: numba types read-only arrays differently, and a copied
             # (deepcopy/pickle) graph's arrays come back writeable, which would recompile.

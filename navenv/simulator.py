@@ -155,6 +155,9 @@ def initial_state(network: Network, x0: np.ndarray, unc_params: np.ndarray, trig
     Q[trig_rows:] = unc_params.T
     terms = network.packed.terms.copy()
     terms[:, 1] += trig_rows
+    user = terms[:, 0] == K.UNC_PLUGIN
+    if user.any():  # compiled user terms: their callbacks' addresses in this process
+        terms[user, 2] = np.asarray(network.uncertainty.addresses(N, n, network.m))[user]
     return BatchState(
         X, H, Q, np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64), trig_rows, terms
     )
@@ -215,11 +218,13 @@ def advance(
     if counters is None:
         counters = Counters.zeros(N, B)
     # The trigger's parameters are the first rows of Q.
-    # [kind, first row of its parameters, check period in substeps, a plug-in rule's address]
-    key = ("trig", trigger.kind, trigger.sample_every(dt), trigger.rule_address())
+    # [kind, first row of its parameters, check period in substeps, a plug-in rule's address,
+    # its state derivative's address]
+    key = ("trig", trigger.kind, trigger.sample_every(dt), trigger.rule_address(),
+           trigger.derivative_address())
     trig = args_memo.get(key)
     if trig is None:
-        trig = args_memo[key] = np.array([key[1], 0, key[2], key[3]], dtype=np.int64)
+        trig = args_memo[key] = np.array([key[1], 0, *key[2:]], dtype=np.int64)
     prep = args_memo.get(network)
     if prep is None:
         prep = args_memo[network] = [network.uncertainty.make_callback(N, network.n), (0, 0)]

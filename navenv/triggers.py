@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from navenv import _callbacks
 from navenv import _kernel as K
 from navenv._checks import integer_ratio, number
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
@@ -97,7 +98,7 @@ TRIGGER_SEMANTICS = 2
 #: Signals every rule's ``phi`` accepts (each rule reads the ones it needs).
 SIGNALS = frozenset(
     ("t", "gap_inf", "last_time", "lap_hat_inf", "gap_norm2", "lap_y_norm2", "lapnorm", "dt", "N",
-     "gap_sq", "held_spread", "degree", "eta", "acked_at")
+     "gap_sq", "held_spread", "degree", "eta", "acked_at", "state")
 )
 
 
@@ -160,6 +161,10 @@ class Trigger:
 
     def rule_address(self) -> int:
         """The C address of a plug-in rule (:class:`Plugin`), 0 for the built-in kinds."""
+        return 0
+
+    def derivative_address(self) -> int:
+        """The C address of a plug-in's state derivative (:class:`Plugin`), 0 for none."""
         return 0
 
     def sample_every(self, dt: float) -> int:
@@ -618,73 +623,110 @@ class Centralized(Trigger):
         return f"Centralized({self.sigma})"
 
 
-#: Plug-in rules: the rule (a numba dispatcher) -> its C callback; the callback's address ->
-#: the rule's scalar Python form (what the plain build of the kernel calls).
-_PLUGIN_CFUNCS: dict = {}
-_PLUGIN_BY_ADDRESS: dict = {}
+#: The signals a :class:`Plugin` rule may read, in the kernel's order (``_kernel.SIG_*``).
+PLUGIN_SIGNALS = ("t", "gap_inf", "since", "lap_hat_inf", "gap_sq", "held_spread", "degree",
+                  "acked", "state")
+#: What a rule reads unless told otherwise: ``rule(t, gap_inf, since, lap_hat_inf, p)``.
+DEFAULT_PLUGIN_SIGNALS = PLUGIN_SIGNALS[:4]
 
 
-def plugin_rule_at(address: int):
-    """The rule registered at ``address`` as a Python function of the kernel's 8 scalars."""
-    rule = _PLUGIN_BY_ADDRESS[address]
-    return lambda t, gap, since, lap, p0, p1, p2, p3: rule(t, gap, since, lap, (p0, p1, p2, p3))
+def _plugin_signals(signals, derivative) -> tuple:
+    """``signals`` checked: names of :data:`PLUGIN_SIGNALS`, ``state`` exactly with a
+    derivative."""
+    if isinstance(signals, str) or not all(isinstance(x, str) for x in signals):
+        raise ArgumentTypeError(
+            f"signals: Plugin needs a tuple of signal names such as ('t', 'gap_inf'), got "
+            f"{signals!r}"
+        )
+    signals = tuple(signals)
+    unknown = [x for x in signals if x not in PLUGIN_SIGNALS]
+    if unknown or len(set(signals)) != len(signals):
+        raise InvalidArgumentError(
+            f"signals: Plugin reads each of {PLUGIN_SIGNALS} at most once, got {signals!r}"
+        )
+    if derivative is not None and not callable(derivative):
+        raise ArgumentTypeError(f"derivative: Plugin needs a function, got {derivative!r}")
+    if ("state" in signals) != (derivative is not None):
+        raise InvalidArgumentError(
+            "signals, derivative: a Plugin with an internal state reads 'state' and gives its "
+            "derivative; pass both or neither"
+        )
+    return signals
 
 
-def _jitted(rule):
-    """``rule`` as a numba dispatcher (a plain Python function is jitted)."""
-    if hasattr(rule, "py_func"):
-        return rule
+def _plugin_address(fn, signals=DEFAULT_PLUGIN_SIGNALS, what: str = "rule") -> int:
+    """Compile ``fn``'s C callback reading ``signals`` once per process; its address."""
     import numba
 
-    return numba.njit(rule)
+    idx = [PLUGIN_SIGNALS.index(x) for x in signals]
+    # The callback unpacks the kernel's arrays into the floats the function reads.
+    src = (
+        "def callback(sp, pp):\n"
+        f"    s = carray(sp, ({K.N_SIGNALS},))\n"
+        f"    q = carray(pp, ({K.PLUGIN_PARAMS},))\n"
+        f"    return fn({''.join(f's[{k}], ' for k in idx)}"
+        f"({''.join(f'q[{k}], ' for k in range(K.PLUGIN_PARAMS))}))\n"
+    )
+    scope = {"fn": fn, "carray": numba.carray}
+    exec(compile(src, f"<navenv plug-in {getattr(fn, '__name__', fn)}>", "exec"), scope)
 
+    def error(exc):
+        args = ", ".join(signals) + (", " if signals else "") + "p"
+        return InvalidArgumentError(
+            f"Plugin: the {what} {getattr(fn, '__name__', fn)!r} does not compile as "
+            f"{what}({args}) -> float with floats and p a tuple of {K.PLUGIN_PARAMS} floats "
+            f"(numba says: {str(exc).splitlines()[0]})"
+        )
 
-def _plugin_address(rule) -> int:
-    """Compile ``rule``'s C callback once per process; its address."""
-    cf = _PLUGIN_CFUNCS.get(rule)
-    if cf is None:
-        import numba
-
-        if numba.config.DISABLE_JIT:  # no callbacks: the plain kernel looks the rule up
-            address = max(_PLUGIN_BY_ADDRESS, default=0) + 1
-            _PLUGIN_BY_ADDRESS[address] = rule
-            cf = _PLUGIN_CFUNCS[rule] = address
-            return address
-
-        def callback(t, gap, since, lap, p0, p1, p2, p3):
-            return rule(t, gap, since, lap, (p0, p1, p2, p3))
-
-        try:
-            compiled = numba.cfunc(K.RULE_SIGNATURE, cache=False)(callback)
-        except numba.core.errors.NumbaError as exc:
-            raise InvalidArgumentError(
-                f"Plugin: the rule {getattr(rule, '__name__', rule)!r} does not compile as "
-                "rule(t, gap, since, lap_hat, p) -> float with four floats and p a tuple of "
-                f"{K.PLUGIN_PARAMS} floats (numba says: {str(exc).splitlines()[0]})"
-            ) from None
-        _PLUGIN_BY_ADDRESS[compiled.address] = rule
-        cf = _PLUGIN_CFUNCS[rule] = compiled
-    return cf if isinstance(cf, int) else cf.address
+    return _callbacks.address(
+        ("trigger", fn, signals), K.RULE_SIGNATURE, scope["callback"],
+        lambda s, q: fn(*(s[k] for k in idx), tuple(q[: K.PLUGIN_PARAMS])), error,
+    )  # fmt: skip
 
 
 class Plugin(Trigger):
     r"""A trigger rule of your own, run by the integrator with exact event location and no
-    recompile of the kernel: agent ``i`` fires when ``rule(t, gap, since, lap_hat, p) >= 0``.
+    recompile of the kernel: agent ``i`` fires when ``rule(*signals, p) >= 0``.
 
-    ``rule`` is a function of floats: ``t`` the time, ``gap``
-    :math:`\|y_i^s - \hat y_i^s\|_\infty` (the gap to its last broadcast), ``since`` the
-    seconds since that broadcast, ``lap_hat`` :math:`\|(Lap\,\hat y^s)_i\|_\infty` (from the
-    values it holds) and ``p`` a tuple of the agent's ``PLUGIN_PARAMS`` = 4 parameters
-    (``params`` zero-padded). It must be continuous in time between broadcasts, as every
-    built-in rule is, for the event locator. A plain Python function is compiled with
-    ``numba.njit``; it is compiled once per process into a C callback, which the kernel calls
-    through its address (the generated steps' mechanism), so adding a rule costs its own
-    compile of about a second, never the kernel's.
+    ``rule`` takes the floats named by ``signals`` (default ``("t", "gap_inf", "since",
+    "lap_hat_inf")``), in that order, then ``p``, a tuple of the agent's ``PLUGIN_PARAMS`` = 6
+    parameters (``params`` zero-padded). The signals (:data:`PLUGIN_SIGNALS`):
 
-    ``params``: up to 4 numbers shared by the agents, or an (N, k) array of one row per agent.
+    ``t``
+        the time;
+    ``gap_inf``, ``gap_sq``
+        :math:`\|y_i^s - \hat y_i^s\|_\infty` and :math:`\|y_i^s - \hat y_i^s\|_2^2`, the gap to
+        the agent's last broadcast;
+    ``since``
+        the seconds since that broadcast;
+    ``lap_hat_inf``
+        :math:`\|(Lap\,\hat y^s)_i\|_\infty` from the values it holds;
+    ``held_spread``, ``degree``
+        :math:`q_i = \sum_j a_{ij} \|\hat y_i^s - \hat y_{j 	o i}^s\|_2^2` and
+        :math:`d_i = \sum_j a_{ij}` (what :class:`Dynamic` reads);
+    ``acked``
+        1.0 once its latest value is acknowledged on every out-link, else 0.0 (a channel with
+        :class:`~navenv.channels.Acks`; without one every value counts as acknowledged);
+    ``state``
+        an internal state of the agent, with ``derivative``.
+
+    ``derivative``: a function of the same arguments giving the state's rate of change, which
+    the integrator carries along with the dynamics, as it does :class:`Dynamic`'s eta, from
+    ``initial`` (a number or one per agent) at ``t = 0``. Along each piece between events it
+    takes one classical RK4 step with the navigator outputs linear in time, which is exact to
+    that order for single-integrator navigators (:class:`Dynamic`'s assumption) and second
+    order otherwise.
+
+    The rule must be continuous in time between broadcasts, as every built-in rule is, for the
+    event locator (``acked`` may jump where the rule stays negative, as a re-send rule's does).
+    A plain Python function is compiled with ``numba.njit``; it is compiled once per process
+    into a C callback, which the kernel calls through its address (the generated steps'
+    mechanism), so adding a rule costs its own compile of about a second, never the kernel's.
+
+    ``params``: up to 6 numbers shared by the agents, or an (N, k) array of one row per agent.
     The same :meth:`phi` runs in numpy for policies (``agents.baselines.TriggerPolicy``).
-    A pickled Plugin carries its rule (by reference, as pickle does functions), never the
-    callback's address: each process compiles its own.
+    A pickled Plugin carries its functions (by reference, as pickle does functions), never the
+    callbacks' addresses: each process compiles its own.
 
     Example: ``Plugin(lambda t, gap, since, lap, p: gap - p[0] * math.exp(-since / p[1]),
     (0.2, 2.0))``, a threshold that shrinks while the agent stays silent.
@@ -692,15 +734,23 @@ class Plugin(Trigger):
 
     kind = K.TRIG_PLUGIN
 
-    def __init__(self, rule, params=(), *, names=None, name: str | None = None) -> None:
+    def __init__(self, rule, params=(), *, signals=DEFAULT_PLUGIN_SIGNALS, derivative=None,
+                 initial=0.0, names=None, name: str | None = None) -> None:  # fmt: skip
         if not callable(rule):
             raise ArgumentTypeError(f"Plugin: rule must be a function, got {rule!r}")
-        self.rule = _jitted(rule)
+        self.signals = _plugin_signals(signals, derivative)
+        self.rule = _callbacks.jitted(rule)
+        self.derivative = None if derivative is None else _callbacks.jitted(derivative)
         P = np.atleast_1d(np.asarray(params, dtype=np.float64))
         if P.ndim > 2 or P.shape[-1] > K.PLUGIN_PARAMS or not np.all(np.isfinite(P)):
             raise InvalidArgumentError(
                 f"Plugin: params must be at most {K.PLUGIN_PARAMS} finite numbers, or an (N, k) "
                 f"array with k <= {K.PLUGIN_PARAMS}, got {params!r}"
+            )
+        self.initial = np.asarray(initial, dtype=np.float64)
+        if self.initial.ndim > 1 or not np.all(np.isfinite(self.initial)):
+            raise InvalidArgumentError(
+                f"initial: Plugin needs a finite number or one per agent, got {initial!r}"
             )
         #: The parameters' names (``p0, p1, ...`` unless given), each also an attribute holding
         #: its value (a number, or one per agent), as the built-in triggers have.
@@ -715,47 +765,78 @@ class Plugin(Trigger):
             setattr(self, n, float(col) if col.ndim == 0 else col)
         self._params = P
         self.name = name or getattr(rule, "__name__", "rule")
-        _plugin_address(self.rule)  # compiles now, so that a bad rule fails here
+        # Compiled now, so that a bad function fails here.
+        _plugin_address(self.rule, self.signals, "rule")
+        if self.derivative is not None:
+            _plugin_address(self.derivative, self.signals, "derivative")
 
-    @classmethod
-    def kernel_rows(cls, values: np.ndarray) -> np.ndarray:
-        """The integrator's rows (..., N, 4): the values zero-padded to ``PLUGIN_PARAMS``."""
+    def kernel_rows(self, values: np.ndarray) -> np.ndarray:
+        """The integrator's rows (..., N, 8): the values zero-padded to ``PLUGIN_PARAMS``, then
+        the internal state's two slots (both ``initial``)."""
         values = np.asarray(values, dtype=np.float64)
-        out = np.zeros((*values.shape[:-1], K.PLUGIN_PARAMS))
+        out = np.zeros((*values.shape[:-1], K.PLUGIN_ROWS))
         out[..., : values.shape[-1]] = values
+        out[..., K.PLUGIN_STATE] = out[..., K.PLUGIN_TRIAL] = self.initial
         return out
 
     def rule_address(self) -> int:
         """The address of the rule's C callback in this process."""
-        return _plugin_address(self.rule)
+        return _plugin_address(self.rule, self.signals, "rule")
+
+    def derivative_address(self) -> int:
+        """The address of the derivative's C callback in this process (0: no state)."""
+        if self.derivative is None:
+            return 0
+        return _plugin_address(self.derivative, self.signals, "derivative")
 
     def params(self, N):
-        """The parameters zero-padded to ``PLUGIN_PARAMS`` columns, one row per agent, (N, 4)."""
+        """The parameters zero-padded to ``PLUGIN_PARAMS`` columns and the state's two slots,
+        one row per agent, (N, 8)."""
         P = self._params
         rows = np.broadcast_to(P, (N, P.shape[-1])) if P.ndim == 1 else P
         if rows.shape[0] != N:
             raise ShapeError(f"Plugin: params has {rows.shape[0]} rows for {N} agents")
+        if self.initial.ndim == 1 and self.initial.shape[0] != N:
+            raise ShapeError(f"Plugin: initial has {self.initial.shape[0]} values for {N} agents")
         return self.kernel_rows(rows)
 
     def same_as(self, other, N):
-        """The same rule (the same function) with the same parameters."""
+        """The same functions and signals with the same parameters and initial state."""
         def fn(r):
             return getattr(r, "py_func", r)
 
-        return super().same_as(other, N) and fn(self.rule) is fn(other.rule)
+        return (super().same_as(other, N) and fn(self.rule) is fn(other.rule)
+                and fn(self.derivative) is fn(other.derivative)
+                and self.signals == other.signals)  # fmt: skip
 
-    def phi(self, *, t, gap_inf=None, last_time=None, lap_hat_inf=None, **rest):
-        """``rule(t, gap_inf, t - last_time, lap_hat_inf, p)`` (..., N), element by element."""
+    def phi(self, *, t, gap_inf=None, last_time=None, lap_hat_inf=None, gap_sq=None,
+            held_spread=None, degree=None, acked_at=None, state=None, **rest):  # fmt: skip
+        """``rule(*signals, p)`` (..., N), element by element; the keyword signals are those of
+        :class:`Trigger` (``since = t - last_time``, ``acked = acked_at <= t``, ``state`` the
+        internal state), and only the ones the rule reads are needed."""
         _check_signals(rest)
-        gap = _need(gap_inf, "gap_inf", self)
-        since = _time(t) - _need(last_time, "last_time", self)
-        lap = _need(lap_hat_inf, "lap_hat_inf", self)
-        P = self.params(gap.shape[-1])
-        tt, gap, since, lap = np.broadcast_arrays(_time(t), gap, since, lap)
-        out = np.empty(gap.shape)
+        tt = _time(t)
+        given = {"gap_inf": gap_inf, "lap_hat_inf": lap_hat_inf, "gap_sq": gap_sq,
+                 "held_spread": held_spread, "degree": degree, "state": state}  # fmt: skip
+        cols = []
+        for sname in self.signals:
+            if sname == "t":
+                cols.append(tt)
+            elif sname == "since":
+                cols.append(tt - _need(last_time, "last_time", self))
+            elif sname == "acked":
+                cols.append((_need(acked_at, "acked_at", self) <= tt).astype(np.float64))
+            else:
+                cols.append(_need(given[sname], sname, self))
+        agents = [c for c in cols if np.ndim(c) and np.shape(c)[-1] != 1]
+        N = np.shape(agents[0])[-1] if agents else self._params.shape[0] if (
+            self._params.ndim == 2) else 1  # fmt: skip
+        cols = np.broadcast_arrays(*cols, np.zeros(N))[:-1]
+        P = self.params(cols[0].shape[-1])
+        out = np.empty(cols[0].shape)
         rule = self.rule
-        for idx in np.ndindex(gap.shape):
-            out[idx] = rule(tt[idx], gap[idx], since[idx], lap[idx], tuple(P[idx[-1]]))
+        for idx in np.ndindex(out.shape):
+            out[idx] = rule(*(c[idx] for c in cols), tuple(P[idx[-1], :K.PLUGIN_PARAMS]))
         return out
 
     def __repr__(self):
@@ -773,6 +854,9 @@ class _Sampled(Trigger):
 
     def rule_address(self) -> int:
         return self.inner.rule_address()
+
+    def derivative_address(self) -> int:
+        return self.inner.derivative_address()
 
     def check(self, network):
         self.inner.check(network)
@@ -887,8 +971,10 @@ def on_register(hook) -> None:
         hook(name)
 
 
-def register_trigger(name: str, rule, params, *, bounds=None, overwrite: bool = False) -> None:
-    """Make ``NAME:P1,..,Pk`` the name of the plug-in trigger ``Plugin(rule, (P1, .., Pk))``.
+def register_trigger(name: str, rule, params, *, bounds=None, signals=DEFAULT_PLUGIN_SIGNALS,
+                     derivative=None, initial=0.0, overwrite: bool = False) -> None:  # fmt: skip
+    """Make ``NAME:P1,..,Pk`` the name of the plug-in trigger ``Plugin(rule, (P1, .., Pk),
+    signals=signals, derivative=derivative, initial=initial)``.
 
     ``params`` names its parameters (at most ``PLUGIN_PARAMS``). The name then works wherever
     a built-in family's does: :func:`make_trigger`, the env's ``trigger=``, the policy names
@@ -927,15 +1013,17 @@ def register_trigger(name: str, rule, params, *, bounds=None, overwrite: bool = 
                     f"{(lo, hi)!r}"
                 )
         bounds = {p: (float(bounds[p][0]), float(bounds[p][1])) for p in params}
-    rule = _jitted(rule)
-    _plugin_address(rule)  # a rule that does not compile fails here, not at first use
+    rule = _callbacks.jitted(rule)
+    # A function that does not compile fails here, not at first use.
+    Plugin(rule, np.zeros(len(params)), signals=signals, derivative=derivative, initial=initial)
 
     def factory(*values):
         cols = [np.asarray(v, dtype=np.float64) for v in values]
         N = max((c.size for c in cols if c.ndim), default=0)
         P = np.stack([np.broadcast_to(c, (N,)) for c in cols], axis=1) if N else np.array(
             [float(c) for c in cols])  # fmt: skip
-        return Plugin(rule, P, names=params, name=name)
+        return Plugin(rule, P, signals=signals, derivative=derivative, initial=initial,
+                      names=params, name=name)
 
     factory.__name__ = f"Plugin[{name}]"
     TRIGGER_FAMILIES[name] = (factory, params)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from navenv import _callbacks
 from navenv import _kernel as K
 from navenv.errors import (
     ArgumentTypeError,
@@ -32,6 +33,7 @@ from navenv.errors import (
 __all__ = [
     "Bias",
     "Callback",
+    "Compiled",
     "Coupling",
     "Linear",
     "PaperI",
@@ -83,6 +85,11 @@ class Uncertainty:
     def make_callback(self, N: int, n: int) -> Callable | None:
         """A checked Python callable for the plain-Python integrator, or None (compiled)."""
         return None
+
+    def addresses(self, N: int, n: int, m: int) -> list[int]:
+        """Per term of :meth:`terms`, the C address of a compiled user term in this process
+        (:class:`Compiled`), 0 for the built-in ones."""
+        return [0] * len(self.terms(N, n, m))
 
     def terms(self, N: int, n: int, m: int) -> list[Term]:
         """The term table for N agents with n states and m outputs: one :class:`Term` per term,
@@ -456,6 +463,112 @@ class Callback(Uncertainty):
         return f"Callback({getattr(self.fn, '__name__', self.fn)!r})"
 
 
+class Compiled(Uncertainty):
+    """A compiled term of your own: ``fn(t, y, p) -> Delta`` with ``y`` (N, m) the real
+    outputs, ``p`` its parameters (a 1-D array) and ``Delta`` (N, n), run inside the compiled
+    integrator (no plain-Python build, unlike :class:`Callback`).
+
+    ``fn`` is a numba function (a plain Python one is jitted). For each network shape it is
+    compiled once per process into a C callback that the kernel calls through its address, so
+    adding it costs its own compile of about a second, never the kernel's; a network holding
+    it runs the generic compiled integrator (the generated per-network steps inline only the
+    built-in terms). ``params``: numbers or :class:`Uniform` ranges, drawn per episode like
+    the built-in terms' parameters. Give ``lipschitz`` (in the inf-norm of the stacked outputs
+    on ``||y|| <= rho``, a function of ``rho`` or a number) and ``bias_bound`` if you know them;
+    otherwise the bound (19) is infinite. A pickled network carries ``fn`` by reference (as
+    pickle does functions), never the callback's address."""
+
+    def __init__(self, fn: Callable, params=(), *, lipschitz=None, bias_bound=None) -> None:
+        if not callable(fn):
+            raise ArgumentTypeError(f"fn: expected a function (t, y, p) -> Delta, got {fn!r}")
+        if isinstance(params, str) or not hasattr(params, "__len__"):
+            raise ArgumentTypeError(f"params: expected a sequence of numbers or Uniform, got "
+                                    f"{params!r}")  # fmt: skip
+        self.fn = _callbacks.jitted(fn)
+        self.params = tuple(
+            v if isinstance(v, Uniform) else float(_param(v, f"params[{k}]"))
+            for k, v in enumerate(params))  # fmt: skip
+        if lipschitz is not None and not callable(lipschitz):
+            lipschitz = float(lipschitz)
+        self._lipschitz = math.inf if lipschitz is None else lipschitz
+        self._bias = math.inf if bias_bound is None else float(bias_bound)
+
+    def terms(self, N, n, m):
+        """One term of ``len(params)`` parameters (its address is filled in per process)."""
+        return [Term(K.UNC_PLUGIN, len(self.params), 0, len(self.params))]
+
+    def addresses(self, N, n, m):
+        """The address of ``fn``'s callback for this shape, compiled on first use."""
+        return [_term_address(self.fn, N, n, m, len(self.params))]
+
+    def sample(self, rng, N, n, m):
+        """The parameters, each ``Uniform`` drawn from ``rng``."""
+        return np.array([rng.uniform(v.low, v.high) if isinstance(v, Uniform) else v
+                         for v in self.params], dtype=np.float64)  # fmt: skip
+
+    def check(self, N, n, m):
+        """``fn`` compiles for this shape and returns a finite (N, n) array at y = 0."""
+        super().check(N, n, m)
+        try:
+            out = np.asarray(self.fn(0.0, np.zeros((N, m)), self.sample(
+                np.random.default_rng(0), N, n, m)))  # fmt: skip
+        except Exception as exc:
+            raise UncertaintyError(
+                f"Compiled: {self._name()}(t, y, p) with y of shape ({N}, {m}) and "
+                f"{len(self.params)} parameters failed: "
+                f"{str(exc).splitlines()[0] if str(exc) else exc!r}"
+            ) from None
+        if out.shape != (N, n) or not np.all(np.isfinite(out)):
+            raise UncertaintyError(
+                f"Compiled: {self._name()} must return a finite ({N}, {n}) array (agents x "
+                f"states), got shape {out.shape} at t = 0, y = 0"
+            )
+        self.addresses(N, n, m)
+
+    def lipschitz(self, rho, graph, m=1):
+        """The ``lipschitz`` given at construction (``math.inf`` when none was)."""
+        f = self._lipschitz
+        return float(f(rho)) if callable(f) else f
+
+    def bias_bound(self):
+        """The ``bias_bound`` given at construction (``math.inf`` when none was)."""
+        return self._bias
+
+    @property
+    def is_random(self):
+        """True when a parameter is a ``Uniform`` range."""
+        return any(isinstance(v, Uniform) for v in self.params)
+
+    def _name(self):
+        return getattr(self.fn, "__name__", repr(self.fn))
+
+    def __repr__(self):
+        return f"Compiled({self._name()}, {list(self.params)!r})"
+
+
+def _term_address(fn, N: int, n: int, m: int, k: int) -> int:
+    import numba
+
+    carray = numba.carray
+
+    def callback(t, yp, pp, op):
+        out = carray(op, (N, n))
+        out[:, :] = fn(t, carray(yp, (N, m)), carray(pp, (k,)))
+
+    def python_form(t, y, p, out):
+        out[:] = np.asarray(fn(t, y.reshape(N, m), p[:k]), dtype=np.float64).reshape(-1)
+
+    def error(exc):
+        return UncertaintyError(
+            f"Compiled: {getattr(fn, '__name__', fn)!r} does not compile as fn(t, y, p) -> Delta "
+            f"with y ({N}, {m}), p ({k},) and Delta ({N}, {n}) (numba says: "
+            f"{str(exc).splitlines()[0]})"
+        )
+
+    return _callbacks.address(("uncertainty", fn, N, n, m, k), K.UNC_SIGNATURE, callback,
+                              python_form, error)  # fmt: skip
+
+
 class Sum(Uncertainty):
     """The sum of several uncertainties (``a + b`` builds one)."""
 
@@ -484,6 +597,10 @@ class Sum(Uncertainty):
         for p in self.parts:
             p.check(N, n, m)
         super().check(N, n, m)
+
+    def addresses(self, N, n, m):
+        """The parts' addresses, concatenated in order."""
+        return [a for p in self.parts for a in p.addresses(N, n, m)]
 
     def make_callback(self, N, n):
         """The callback of the part that is a :class:`Callback`, or None."""

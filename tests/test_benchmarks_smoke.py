@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-ROW_NAMES = ("env_api", "core", "scale", "reference", "compile", "ppo", "torchrl")
+ROW_NAMES = ("env_api", "core", "scale", "reference", "compile", "ppo", "torchrl", "plugins")
 #: Entries that may be skipped with a reason instead of a number.
 MAY_SKIP = {
     ("compile", "first call, cold cache (fresh NUMBA_CACHE_DIR)"),  # minutes: not in --quick

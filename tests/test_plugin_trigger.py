@@ -108,8 +108,8 @@ def test_the_env_runs_a_plugin_as_its_base_trigger_and_pickles_it():
 def test_bad_rules_and_parameters_are_named():
     with pytest.raises(InvalidArgumentError, match="does not compile"):
         T.Plugin(lambda t, gap, since, lap, p: "fire", (0.1,))
-    with pytest.raises(InvalidArgumentError, match="at most 4"):
-        T.Plugin(event_rule, (1, 2, 3, 4, 5))
+    with pytest.raises(InvalidArgumentError, match="at most 6"):
+        T.Plugin(event_rule, (1, 2, 3, 4, 5, 6, 7))
     with pytest.raises(InvalidArgumentError, match="finite"):
         T.Plugin(event_rule, (math.nan,))
     with pytest.raises(navenv.errors.ArgumentTypeError, match="function"):
@@ -172,7 +172,7 @@ def test_bad_registrations_are_named(registered):
     cases = [(("Bad", dwell_rule, ("eps",)), "lower-case identifier"),
              (("event", dwell_rule, ("eps",)), "taken"),
              (("testdwell", dwell_rule, ("eps", "tau")), "overwrite=True"),
-             (("fresh", dwell_rule, ()), "1 to 4"),
+             (("fresh", dwell_rule, ()), "1 to 6"),
              (("fresh", dwell_rule, ("eps",), {"tau": (0, 1)}), "bounds must give")]
     for args, words in cases:
         bounds = args[3] if len(args) > 3 else None

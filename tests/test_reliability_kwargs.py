@@ -216,6 +216,7 @@ def _cases() -> dict:
         # navenv.uncertainty
         "navenv.uncertainty.Bias": lambda: _call(U.Bias, 0.1),
         "navenv.uncertainty.Callback": lambda: _call(U.Callback, lambda t, y: 0 * y),
+        "navenv.uncertainty.Compiled": lambda: _call(U.Compiled, _compiled_term, (0.1,)),
         "navenv.uncertainty.Coupling": lambda: _call(U.Coupling, 0.1, "tanh"),
         "navenv.uncertainty.Linear": lambda: _call(U.Linear, 0.1),
         "navenv.uncertainty.PaperI": lambda: _call(U.PaperI),
@@ -446,9 +447,12 @@ def _cases() -> dict:
     }
     for name in errors.__all__:
         cases[f"navenv.errors.{name}"] = functools.partial(_call, getattr(errors, name), "msg")
-    # Trigger.kernel_rows: a classmethod from the (N, k) parameter columns.
+    # Trigger.kernel_rows: a classmethod from the (N, k) parameter columns (Plugin's is a
+    # method: its rows hold the instance's initial state).
     for cls_name in _TRIGGERS:
         cls = getattr(T, cls_name)
+        if not isinstance(inspect.getattr_static(cls, "kernel_rows"), classmethod):
+            continue
         cases[f"navenv.triggers.{cls_name}.kernel_rows"] = functools.partial(
             lambda cls: _call(cls.kernel_rows, np.ones((4, len(getattr(cls, "PARAMS", "k"))))), cls
         )
@@ -466,6 +470,10 @@ def _cases() -> dict:
 
 def _trigger(name, *args):
     return lambda: getattr(importlib.import_module("navenv.triggers"), name)(*args)
+
+
+def _compiled_term(t, y, p):
+    return p[0] * y
 
 
 def _plugin_rule(t, gap, since, lap, p):

@@ -169,7 +169,8 @@ def trigger_code_digest() -> str:
     from navenv import _kernel as K
 
     names = ("trigger_phi", "_gap_range", "_degree", "_lap_hat_inf", "_dynamic_eta",
-             "_held_spread", "_accept_eta", "_locate_and_step", "_phi_at", "_fire")
+             "_held_spread", "_accept_state", "_trial_state", "_stateful", "_locate_and_step",
+             "_phi_at", "_fire")
     parts = []
     for n in names:
         f = getattr(K, n)
@@ -204,8 +205,11 @@ def test_kernel_trigger_code_is_pinned_to_its_semantics_version():
 # (the same operations in the same order), which the digest now covers.
 # 5b5545180f3d175e: a branch for the re-sending kind (TRIG_RESEND, with its state term) and
 # the channel's acknowledgements added; the other kinds' code and numbers are unchanged.
+# 983e7c6d472253a0: the network read by name (KernelNet), and the internal state of a trigger
+# carried by _trial_state/_accept_state (the dynamic trigger's eta, or a plug-in's state): the
+# dynamic trigger calls the same _dynamic_eta, so the built-ins' numbers are unchanged.
 PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "b6b9dbb5bc41ef8b", "74bfe4d63d0a7848",
-              "5b5545180f3d175e"}}
+              "5b5545180f3d175e", "983e7c6d472253a0"}}
 
 
 def test_the_level_slice_scales_only_the_threshold_level_and_holds_the_point():
