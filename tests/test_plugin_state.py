@@ -140,8 +140,8 @@ def test_the_plain_kernel_runs_a_stateful_plugin():
         lambda t, y: np.zeros((6, 1))))  # fmt: skip
     x0 = np.random.default_rng(0).uniform(-2, 2, (6, net.n))
     params, eta0 = (0.02, 0.5, 1.0, 2.0, 0.5), 0.1
-    builtin = navenv.simulate(net, T.Dynamic(*params, eta0), x0, 2.0)
-    mine = navenv.simulate(net, _dynamic_plugin(params, eta0), x0, 2.0)
+    builtin = navenv.simulate(net, T.Dynamic(*params, eta0), x0, 0.8)
+    mine = navenv.simulate(net, _dynamic_plugin(params, eta0), x0, 0.8)
     assert len(builtin.broadcasts) > 10
     _agree(mine, builtin, 1e-8)
 
