@@ -134,6 +134,19 @@ def reset_channel(state: BatchState, rows: ChannelRows, idx: np.ndarray, seeds) 
     state.CI[0, idx] = np.asarray(seeds, dtype=np.int64) & 0xFFFFFFFF
 
 
+def _kernel_terms(network: Network, terms: np.ndarray) -> np.ndarray:
+    """The state's term table with the addresses of compiled user terms in this process
+    (``uncertainty.Compiled``): the state holds none, so that a copy or a pickle never carries
+    another process's address (the memo that holds this table starts afresh in either)."""
+    user = terms[:, 0] == K.UNC_PLUGIN
+    if not user.any():
+        return terms
+    out = terms.copy()
+    addresses = network.uncertainty.addresses(network.N, network.n, network.m)
+    out[user, 2] = np.asarray(addresses, dtype=np.int64)[user]
+    return out
+
+
 def held_rows(network: Network) -> int:
     N, m = network.N, network.m
     # own, agg, tlast, cvec, held, acked (_kernel.held_offsets, acked_row)
@@ -155,9 +168,6 @@ def initial_state(network: Network, x0: np.ndarray, unc_params: np.ndarray, trig
     Q[trig_rows:] = unc_params.T
     terms = network.packed.terms.copy()
     terms[:, 1] += trig_rows
-    user = terms[:, 0] == K.UNC_PLUGIN
-    if user.any():  # compiled user terms: their callbacks' addresses in this process
-        terms[user, 2] = np.asarray(network.uncertainty.addresses(N, n, network.m))[user]
     return BatchState(
         X, H, Q, np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64), trig_rows, terms
     )
@@ -227,7 +237,8 @@ def advance(
         trig = args_memo[key] = np.array([key[1], 0, *key[2:]], dtype=np.int64)
     prep = args_memo.get(network)
     if prep is None:
-        prep = args_memo[network] = [network.uncertainty.make_callback(N, network.n), (0, 0)]
+        prep = args_memo[network] = [network.uncertainty.make_callback(N, network.n), (0, 0),
+                                     _kernel_terms(network, state.terms)]
     cb = prep[0]
     fast_args = prep[1]
     if fast_args[1] == 0 and cb is None and B > 0:
@@ -263,7 +274,7 @@ def advance(
             ev_count[0] = 0
         args = (
             nsub, dt, state.X, state.H, state.Q, state.kstep, state.status, force, pk.net,
-            pk.dims, state.terms, trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
+            pk.dims, prep[2], trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
             counters.acc_agent, rec, ev, ev_count, *state.channel_args(), *fast_args,
         )  # fmt: skip
         if cb is not None:

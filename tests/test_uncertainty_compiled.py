@@ -4,6 +4,8 @@ called by the compiled integrator through its address (no plain-Python build).""
 from __future__ import annotations
 
 import pickle
+import subprocess
+import sys
 
 import numba
 import numpy as np
@@ -73,6 +75,26 @@ def test_a_network_with_a_compiled_term_pickles():
     a = navenv.simulate(again, T.Event(0.1), X0, 1.0)
     b = navenv.simulate(net, T.Event(0.1), X0, 1.0)
     assert a.broadcasts == b.broadcasts
+
+
+def test_a_pickled_env_with_a_compiled_term_runs_in_another_process(tmp_path):
+    # The callback's address is this process's: the state never holds it, and a fresh process
+    # compiles its own (a pickle holding the address would crash there).
+    env = navenv.parallel_env(network=paper(paper_ii_term()), max_cycles=30)
+    env.reset(seed=1)
+    env.step({a: 1 for a in env.agents})
+    (tmp_path / "env.pkl").write_bytes(pickle.dumps(env))
+    code = (
+        "import pickle, sys, numpy as np\n"
+        "env = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+        "obs = env.step({a: 1 for a in env.agents})[0]\n"
+        "print(repr(np.concatenate([obs[a] for a in sorted(obs)]).tolist()))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "env.pkl")],
+                          capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    obs = env.step({a: 1 for a in env.agents})[0]
+    assert eval(proc.stdout) == np.concatenate([obs[a] for a in sorted(obs)]).tolist()
 
 
 def test_bad_terms_are_named():
