@@ -4,6 +4,10 @@ state) and the re-sending trigger (acknowledgements), agree with the built-ins."
 
 from __future__ import annotations
 
+import pickle
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -88,6 +92,26 @@ def test_the_dynamic_plugin_runs_batched_and_in_the_env():
     env.reset(seed=0)
     _, _, _, _, infos = env.step({a: 0 for a in env.agents})
     assert all(np.isfinite(v["nav_ideal_error"]) for v in infos.values())
+
+
+def test_a_pickled_env_with_a_stateful_plugin_runs_in_another_process(tmp_path):
+    # Only the functions travel: a fresh process compiles its own callbacks and addresses.
+    env = navenv.parallel_env(scenario="consensus", trigger=_dynamic_plugin(
+        (0.02, 0.5, 1.0, 2.0, 0.5), 0.1), action_mode="broadcast", max_cycles=30)  # fmt: skip
+    env.reset(seed=2)
+    env.step({a: 0 for a in env.agents})
+    (tmp_path / "env.pkl").write_bytes(pickle.dumps(env))
+    code = (
+        "import pickle, sys\n"
+        "env = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+        "infos = env.step({a: 0 for a in env.agents})[4]\n"
+        "print(sum(i['broadcasts_total'] for i in infos.values()))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "env.pkl")],
+                          capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    infos = env.step({a: 0 for a in env.agents})[4]
+    assert int(proc.stdout) == sum(i["broadcasts_total"] for i in infos.values())
 
 
 def test_the_resend_trigger_as_a_plugin_agrees_with_the_built_in():
