@@ -4,10 +4,6 @@ state) and the re-sending trigger (acknowledgements), agree with the built-ins."
 
 from __future__ import annotations
 
-import pickle
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -18,6 +14,7 @@ from navenv import triggers as T
 from navenv.errors import InvalidArgumentError
 from navenv.scenarios import consensus, paper
 from navenv.simulator import advance, initial_state, set_trigger
+from fresh_process import step_there_and_here
 
 DYN_SIGNALS = PB.DYNAMIC_SIGNALS
 RESEND_SIGNALS = PB.RESEND_SIGNALS
@@ -100,18 +97,8 @@ def test_a_pickled_env_with_a_stateful_plugin_runs_in_another_process(tmp_path):
         (0.02, 0.5, 1.0, 2.0, 0.5), 0.1), action_mode="broadcast", max_cycles=30)  # fmt: skip
     env.reset(seed=2)
     env.step({a: 0 for a in env.agents})
-    (tmp_path / "env.pkl").write_bytes(pickle.dumps(env))
-    code = (
-        "import pickle, sys\n"
-        "env = pickle.loads(open(sys.argv[1], 'rb').read())\n"
-        "infos = env.step({a: 0 for a in env.agents})[4]\n"
-        "print(sum(i['broadcasts_total'] for i in infos.values()))\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "env.pkl")],
-                          capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    infos = env.step({a: 0 for a in env.agents})[4]
-    assert int(proc.stdout) == sum(i["broadcasts_total"] for i in infos.values())
+    there, here = step_there_and_here(env, 0, tmp_path)
+    assert there == here
 
 
 def test_the_resend_trigger_as_a_plugin_agrees_with_the_built_in():

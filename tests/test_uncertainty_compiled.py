@@ -4,8 +4,6 @@ called by the compiled integrator through its address (no plain-Python build).""
 from __future__ import annotations
 
 import pickle
-import subprocess
-import sys
 
 import numba
 import numpy as np
@@ -16,6 +14,7 @@ from navenv import triggers as T
 from navenv import uncertainty as U
 from navenv.errors import UncertaintyError
 from navenv.plugin_builtins import paper_ii_term
+from fresh_process import step_there_and_here
 from navenv.scenarios import paper
 
 X0 = np.array([0.8, -1.2, 0.3, 1.5])
@@ -83,18 +82,8 @@ def test_a_pickled_env_with_a_compiled_term_runs_in_another_process(tmp_path):
     env = navenv.parallel_env(network=paper(paper_ii_term()), max_cycles=30)
     env.reset(seed=1)
     env.step({a: 1 for a in env.agents})
-    (tmp_path / "env.pkl").write_bytes(pickle.dumps(env))
-    code = (
-        "import pickle, sys, numpy as np\n"
-        "env = pickle.loads(open(sys.argv[1], 'rb').read())\n"
-        "obs = env.step({a: 1 for a in env.agents})[0]\n"
-        "print(repr(np.concatenate([obs[a] for a in sorted(obs)]).tolist()))\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "env.pkl")],
-                          capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    obs = env.step({a: 1 for a in env.agents})[0]
-    assert eval(proc.stdout) == np.concatenate([obs[a] for a in sorted(obs)]).tolist()
+    there, here = step_there_and_here(env, 1, tmp_path)
+    assert there == here
 
 
 def test_bad_terms_are_named():
