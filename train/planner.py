@@ -122,27 +122,31 @@ class RolloutPlanner(Policy):
         self._held = None
 
     def _act(self, obs, state):
+        idx, cost = self.candidate_costs()
+        return self.decide(idx, cost)
+
+    def candidate_costs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The live copies ``idx`` of the bound core and, for each, the cost ``error + lam *
+        rate`` over the episode of every candidate (len(idx), C): the candidate for one decision
+        period, then the base to the horizon (``inf`` where the rollout diverged)."""
         core = self._core
         st = core.state
         self._restore_held(st)
         cfg = core.cfg
-        B, N = core.B, core.N
+        N = core.N
         C = len(self.cands)
         nsub = cfg.substeps_per_decision
         steps_left = cfg.max_cycles - core._step_count  # (B,)
         live = ~(core._diverged | core._truncated)
-        actions = np.zeros((B, N), dtype=np.int64)
-        if not live.any():
-            return actions
-        T = cfg.horizon
+        idx = np.flatnonzero(live)
+        if not idx.size:
+            return idx, np.zeros((0, C))
         # Episodes are in step: all live copies have the same number of steps left.
         left = int(steps_left[live].max())
-        idx = np.flatnonzero(live)
         tiled = _tile(st, idx, C)
         cand = np.tile(self.cands, (len(idx), 1))  # (len(idx) C, N), episode-major
         force = np.ascontiguousarray((cand == BROADCAST).T)
-        held = cand == HOLD
-        saved = self._apply_hold(tiled, held)
+        saved = self._apply_hold(tiled, cand == HOLD)
         c1 = Counters.zeros(N, tiled.B)
         advance(core.network, tiled, nsub, cfg.substep, self.base, force=force, counters=c1,
                 xmax=cfg.divergence_bound, threads=self.threads)  # fmt: skip
@@ -152,14 +156,23 @@ class RolloutPlanner(Policy):
         if left > 1:
             advance(core.network, tiled, (left - 1) * nsub, cfg.substep, self.base,
                     counters=c2, xmax=cfg.divergence_bound, threads=self.threads)  # fmt: skip
+        T = cfg.horizon
         err = (c1.acc[0] + c2.acc[0]) / T
         rate = (c1.bcount.sum(axis=0) + c2.bcount.sum(axis=0)) / (N * T)
         cost = err + self.lam * rate
-        cost = np.where(tiled.status == 0, cost, np.inf).reshape(len(idx), C)
+        return idx, np.where(tiled.status == 0, cost, np.inf).reshape(len(idx), C)
+
+    def decide(self, idx: np.ndarray, cost: np.ndarray) -> np.ndarray:
+        """The broadcast actions (B, N) of the lowest-cost candidates ``cost`` of the copies
+        ``idx`` (:meth:`candidate_costs`); a chosen hold takes effect for one period."""
+        core = self._core
+        actions = np.zeros((core.B, core.N), dtype=np.int64)
+        if not idx.size:
+            return actions
         best = np.argmin(cost, axis=1)  # ties: the lowest index, following the base first
         chosen = self.cands[best]  # (len(idx), N)
         actions[idx] = (chosen == BROADCAST).astype(np.int64)
-        self._hold_now(st, idx, chosen == HOLD)
+        self._hold_now(core.state, idx, chosen == HOLD)
         self.decisions += len(idx)
         return actions
 
