@@ -80,6 +80,11 @@ def test_run_end_to_end_and_its_errors():
     assert 0.0 <= report["captured"] <= 1.0 and report["gain"] <= 0.0
     res = evaluate([pol], 2, 10**6, **FAST)
     assert res[pol.name]["action_mode"] == "native"
+    gain, _ = IM.run(FAST, make_trigger(BASE), 0.02, episodes=3, validation=1, epochs=2,
+                     loss="gain", threads=1)
+    assert gain["loss"] == "gain" and 0.0 <= gain["fit_captured"] <= 1.0
+    with pytest.raises(InvalidArgumentError, match="loss"):
+        IM.run(FAST, make_trigger(BASE), 0.02, episodes=3, validation=1, loss="mse")
     with pytest.raises(InvalidArgumentError, match="validation"):
         IM.run(FAST, make_trigger(BASE), 0.02, episodes=3, validation=3)
     with pytest.raises(InvalidArgumentError, match="ideal"):

@@ -100,10 +100,11 @@ def collect(base, lam: float, env_kwargs: dict, episodes: int, seed: int = TRAIN
     return out
 
 
-def fit_classifier(X: np.ndarray, y: np.ndarray, *, hidden=(64, 64), epochs: int = 40,
-                   lr: float = 1e-3, seed: int = 0):
+def fit_classifier(X: np.ndarray, y: np.ndarray, *, weight: np.ndarray | None = None,
+                   hidden=(64, 64), epochs: int = 40, lr: float = 1e-3, seed: int = 0):
     """An MLP (``agents.torch_policy.build_actor``) fitted to the labels ``y`` (0/1) by
-    class-weighted cross-entropy on standardised ``X``; returns ``(net, mean, std)``."""
+    cross-entropy on standardised ``X``, each sample weighted by ``weight`` (default: the two
+    classes weighted alike); returns ``(net, mean, std)``."""
     import torch
 
     from agents.torch_policy import build_actor
@@ -114,14 +115,18 @@ def fit_classifier(X: np.ndarray, y: np.ndarray, *, hidden=(64, 64), epochs: int
     Xt = torch.tensor((X - mu) / sd, dtype=torch.float32)
     yt = torch.tensor(y, dtype=torch.float32)
     pos = float(np.mean(y))
-    lossf = torch.nn.BCEWithLogitsLoss(pos_weight=torch.tensor((1 - pos) / max(pos, 1e-6)))
+    pos_weight = torch.tensor((1 - pos) / max(pos, 1e-6)) if weight is None else None
+    wt = None if weight is None else torch.tensor(np.asarray(weight) / np.mean(weight),
+                                                  dtype=torch.float32)  # fmt: skip
+    lossf = torch.nn.functional.binary_cross_entropy_with_logits
     opt = torch.optim.Adam(net.parameters(), lr)
     gen = torch.Generator().manual_seed(seed)
     for _ in range(epochs):
         perm = torch.randperm(len(X), generator=gen)
         for i in range(0, len(X), 4096):
             sel = perm[i : i + 4096]
-            loss = lossf(net(Xt[sel])[:, 0], yt[sel])
+            loss = lossf(net(Xt[sel])[:, 0], yt[sel], weight=None if wt is None else wt[sel],
+                         pos_weight=pos_weight)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -218,11 +223,15 @@ class ImitatedPolicy(Policy):
 
 
 def run(env_kwargs: dict, base, lam: float, *, episodes: int = 64, validation: int = 16,
-        features: str = "local", epochs: int = 40, hidden=(64, 64), seed: int = TRAIN_SEED,
+        features: str = "local", loss: str = "balanced", epochs: int = 40, hidden=(64, 64),
+        seed: int = TRAIN_SEED,
         threads: int = 2, progress=None) -> tuple[dict, ImitatedPolicy]:
     """Labels on ``episodes`` training episodes, the classifier fitted on all but the last
     ``validation`` and judged on those; returns the diagnostics and the policy at the cut that
-    gains most on the validation episodes."""
+    gains most on the validation episodes. ``loss="gain"`` weights each decision by its
+    advantage's size, so that the fit's cross-entropy follows the one-step gain."""
+    if loss not in ("balanced", "gain"):
+        raise InvalidArgumentError(f"loss: 'balanced' or 'gain', got {loss!r}")
     if not 0 < validation < episodes:
         raise InvalidArgumentError(
             f"validation: needs 0 < validation < episodes, got {validation} of {episodes}")
@@ -242,13 +251,15 @@ def run(env_kwargs: dict, base, lam: float, *, episodes: int = 64, validation: i
     ok = np.isfinite(adv)
     fit_rows = ok & (ep < episodes - validation)
     val_rows = ok & (ep >= episodes - validation)
-    net, mu, sd = fit_classifier(X[fit_rows], (adv[fit_rows] < -TOL).astype(np.float32),
-                                 hidden=hidden, epochs=epochs)  # fmt: skip
+    net, mu, sd = fit_classifier(
+        X[fit_rows], (adv[fit_rows] < -TOL).astype(np.float32), hidden=hidden, epochs=epochs,
+        weight=np.abs(adv[fit_rows]) if loss == "gain" else None)
     pol.net, pol.mean, pol.std = net, mu, sd
-    val_scores = pol.scores(data["obs"], data.get("state"))[val_rows]
-    report = gain_curve(val_scores, adv[val_rows])
+    scores = pol.scores(data["obs"], data.get("state"))
+    report = gain_curve(scores[val_rows], adv[val_rows])
     pol.cut = report["cut"]
     report.update({
+        "loss": loss, "fit_captured": gain_curve(scores[fit_rows], adv[fit_rows])["captured"],
         "lam": lam, "episodes": episodes, "validation": validation, "features": features,
         "fit_decisions": int(fit_rows.sum()), "fit_positives": int((adv[fit_rows] < -TOL).sum()),
         "label_seconds": t_labels, "seconds": time.perf_counter() - t0,
@@ -303,6 +314,8 @@ def main(argv=None) -> dict:
                     help="the last this many of them judge the classifier and choose its cut")
     ap.add_argument("--features", choices=("local", "global"), default="local",
                     help="global: also the network's whole state (a diagnostic)")
+    ap.add_argument("--loss", choices=("balanced", "gain"), default="balanced",
+                    help="the two classes weighted alike, or each decision by its advantage")
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--eval-episodes", type=int, default=200,
                     help=f"held-out episodes from {EVAL_SEED} for the comparison (0: none)")
@@ -322,7 +335,8 @@ def main(argv=None) -> dict:
 
     say(f"planner at lam {lam:.4g} over {entry['policy'][:70]}")
     report, pol = run(env_kwargs, base, lam, episodes=args.episodes,
-                      validation=args.validation, features=args.features, epochs=args.epochs,
+                      validation=args.validation, features=args.features, loss=args.loss,
+                      epochs=args.epochs,
                       threads=args.threads, progress=say)  # fmt: skip
     print(f"labels: {report['fit_decisions']} agent-decisions to fit, "
           f"{report['fit_positives']} where a forced broadcast pays "
@@ -332,7 +346,8 @@ def main(argv=None) -> dict:
           f"best cut forces {report['forced']}, one-step gain {report['gain']:.4g} of the "
           f"oracle's {report['oracle_gain']:.4g} ({100 * report['captured']:.1f} %); a decision "
           f"that pays gains {-report['paying_mean']:.3g} on average, one that does not costs "
-          f"{report['wrong_median']:.3g} (median)")
+          f"{report['wrong_median']:.3g} (median); on its own fit decisions the classifier "
+          f"captures {100 * report['fit_captured']:.1f} %")
     out = {"report": report, "base": entry["policy"], "key": env_key(env_kwargs)}
     if args.eval_episodes and args.features == "local":
         rows = judge(pol, front, entry["policy"], env_kwargs, args.eval_episodes,
