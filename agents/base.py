@@ -27,7 +27,7 @@ from navenv.dynamics import local_layout
 from navenv.env_core import THRESHOLD_MODES, NCSCore, ObservationLayout
 from navenv.errors import ArgumentTypeError, InvalidArgumentError, ShapeError
 
-__all__ = ["Binding", "Policy", "PolicyModeError", "core_of"]
+__all__ = ["Binding", "NativeBase", "Policy", "PolicyModeError", "core_of"]
 
 
 class PolicyModeError(InvalidArgumentError):
@@ -263,3 +263,19 @@ class Policy:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
+
+
+class NativeBase:
+    """Mixin for a policy that acts on top of a base trigger ``self.base`` which the env runs
+    natively between decisions (broadcast mode with ``trigger=base``): the rollout planner and
+    the imitated planner."""
+
+    def native_env_kwargs(self) -> dict:
+        """The env settings under which the base trigger runs natively."""
+        return {"action_mode": "broadcast", "trigger": self.base}
+
+    def mode_of(self, binding: Binding) -> str:
+        """``"native"`` when the env's base trigger is ``base``, else the env's action mode."""
+        b = binding.base_trigger
+        return "native" if b is not None and self.base.same_as(b, binding.N) else (
+            binding.action_mode)  # fmt: skip

@@ -35,7 +35,7 @@ import warnings
 
 import numpy as np
 
-from agents.base import Policy
+from agents.base import NativeBase, Policy
 from navenv.env_core import NCSCore
 from navenv.errors import InvalidArgumentError
 from train.evaluate import EVAL_SEED, add_env_arguments, env_kwargs_from_args, evaluate
@@ -164,7 +164,7 @@ def gain_curve(scores: np.ndarray, adv: np.ndarray) -> dict:
     }  # fmt: skip
 
 
-class ImitatedPolicy(Policy):
+class ImitatedPolicy(NativeBase, Policy):
     """Force a broadcast where the fitted classifier's logit is above ``cut``; the base trigger
     runs natively between decisions. ``net=None`` or ``cut=inf`` is the base alone."""
 
@@ -180,16 +180,6 @@ class ImitatedPolicy(Policy):
         self.global_state = bool(global_state)
         self.needs_state = self.global_state
         self.name = name or "imitated"
-
-    def native_env_kwargs(self) -> dict:
-        """The env settings under which the base trigger runs natively."""
-        return {"action_mode": "broadcast", "trigger": self.base}
-
-    def mode_of(self, binding) -> str:
-        """``"native"`` when the env's base trigger is ``base``, else the env's action mode."""
-        b = binding.base_trigger
-        return "native" if b is not None and self.base.same_as(b, binding.N) else (
-            binding.action_mode)  # fmt: skip
 
     def features(self, obs: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
         """(B N, F): each agent's observation, the base rule's signals where it is a gap
@@ -349,7 +339,10 @@ def main(argv=None) -> dict:
           f"{report['wrong_median']:.3g} (median); on its own fit decisions the classifier "
           f"captures {100 * report['fit_captured']:.1f} %")
     out = {"report": report, "base": entry["policy"], "key": env_key(env_kwargs)}
-    if args.eval_episodes and args.features == "local":
+    if args.eval_episodes and args.features == "global":
+        print("no held-out comparison: a classifier of the global state is a diagnostic, not a "
+              "deployable policy")
+    elif args.eval_episodes:
         rows = judge(pol, front, entry["policy"], env_kwargs, args.eval_episodes,
                      threads=args.threads)  # fmt: skip
         print(f"{'policy':<24}{'rate':>7}{'error':>10}{'return':>9}  vs tuned envelope")

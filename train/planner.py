@@ -38,7 +38,7 @@ import warnings
 
 import numpy as np
 
-from agents.base import Policy
+from agents.base import NativeBase, Policy
 from navenv.errors import InvalidArgumentError
 from navenv.simulator import BatchState, Counters, advance
 from train.evaluate import EVAL_SEED, add_env_arguments, env_kwargs_from_args, evaluate
@@ -63,7 +63,7 @@ def candidates(N: int, hold: bool = False, max_changed: int | None = None) -> np
     return np.array(rows, dtype=np.int64)
 
 
-class RolloutPlanner(Policy):
+class RolloutPlanner(NativeBase, Policy):
     """The rollout planner over the base trigger ``base`` (a native ``navenv.triggers``
     trigger) with cost ``error + lam * rate`` (see the module docstring). Bound to a core that
     runs ``base`` natively (``native_env_kwargs``), as ``train.evaluate`` does."""
@@ -92,16 +92,6 @@ class RolloutPlanner(Policy):
         self.name = name or f"planner:{self.lam:.4g}" + ("+hold" if hold else "")
         self._held = None
         self.decisions = 0
-
-    def native_env_kwargs(self) -> dict:
-        """The env settings under which the base trigger runs natively."""
-        return {"action_mode": "broadcast", "trigger": self.base}
-
-    def mode_of(self, binding) -> str:
-        """``"native"`` when the env's base trigger is ``base``, else the env's action mode."""
-        base = binding.base_trigger
-        return "native" if base is not None and self.base.same_as(base, binding.N) else (
-            binding.action_mode)
 
     def bind(self, env):
         """Bind to ``env`` (ideal channel only) and build the candidates; returns ``self``."""
