@@ -357,6 +357,7 @@ def _cases() -> dict:
         ),
         "agents.base.Binding.from_core": lambda: _call(_obj("agents.base.Binding").from_core,
                                                        _core()),
+        "agents.base.NativeBase": lambda: _call(_obj("agents.base.NativeBase")),
         "agents.base.Policy": lambda: _call(_obj("agents.base.Policy")),
         "agents.base.PolicyModeError": lambda: _call(_obj("agents.base.PolicyModeError"), "msg"),
         "agents.base.core_of": lambda: _call(_obj("agents.base.core_of"), _core()),
