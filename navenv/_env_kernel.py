@@ -18,8 +18,10 @@ products (BLAS, ``NCSCore._hood_costs``).
 
 Arrays have the batch axis (copies) last, as in ``navenv._kernel``. Outputs are (rows, B, N)
 blocks with the rows listed below. The constant arguments are packed into five arrays
-(``coef``, ``nb``, ``bounds``, ``ip``, ``fp``, built by ``NCSCore._compiled_args``) because
-every array argument costs dispatch time on every call.
+(``coef``, ``nb``, ``bounds``, ``ip``, ``fp``, built by ``NCSCore._compiled_args``) and passed
+as one tuple ``consts``, and :func:`finish_step` takes its other arrays in tuples too: every
+argument costs dispatch time on every call, and numba types a plain tuple of arrays faster
+than the same arrays one by one (a named tuple slower: it is typed in Python).
 """
 
 import math
@@ -168,7 +170,8 @@ def _bounded(v, lo, hi):
 
 
 @jit()
-def _write_observations(obs, copies, ys, us, y, H, kstep, eps_prev, nb, bounds, ip, fp):
+def _write_observations(obs, copies, ys, us, y, H, kstep, eps_prev, consts):
+    _, nb, bounds, ip, fp = consts
     N, m = ys.shape[0], ip[I_m]
     max_deg = nb.shape[1]
     dt = fp[F_SUBSTEP]
@@ -205,12 +208,13 @@ def _write_observations(obs, copies, ys, us, y, H, kstep, eps_prev, nb, bounds, 
 
 
 @jit()
-def observe(obs, copies, X, H, kstep, eps_prev, coef, nb, bounds, ip, fp):
+def observe(obs, copies, X, H, kstep, eps_prev, consts):
     """Write the observations (B, N, D) float32 of the copies listed in ``copies``."""
+    coef, ip = consts[0], consts[3]
     ys = outputs(X, coef, ip, ip[I_XS])
     us = navigator_input(X, H, ys, coef, ip)
     y = outputs(X, coef, ip, ip[I_X])
-    _write_observations(obs, copies, ys, us, y, H, kstep, eps_prev, nb, bounds, ip, fp)
+    _write_observations(obs, copies, ys, us, y, H, kstep, eps_prev, consts)
 
 
 @jit()
@@ -294,19 +298,23 @@ def first_bad_action(a, threshold):
 
 
 @jit()
-def finish_step(X, H, kstep, status, bcount, acc, acc_agent, eps, eps_prev, step_count,
-                total_bcast, diverged, truncated, rho, ys_max, hood, comm, obs, fl, it, fg, done,
-                coef, nb, bounds, ip, fp):  # fmt: skip
+def finish_step(state, counters, eps, hood, comm, episode, out, consts):
     """Everything of one step after the integrator, for every copy; returns how many ended.
 
-    Inputs: the state and the counters ``advance`` filled, the step's thresholds ``eps``
-    (N, B) (threshold mode), and ``hood`` (2, N, B), the neighbourhood averages of
-    :func:`agent_costs` (neighbourhood reward only). Updated in place: the bookkeeping arrays
-    ``eps_prev`` ... ``ys_max`` and ``status`` (a copy reaching the horizon is finished).
-    Written: ``obs`` (B, N, D) float32, the blocks ``fl``, ``it``, ``fg`` (rows above) and
-    ``done`` (B,), the copies that ended in this step. ``comm`` (B,) is each copy's price of a
-    broadcast.
+    Inputs: ``state`` = (X, H, kstep, status) and ``counters`` = (bcount, acc, acc_agent), the
+    state and the counters ``advance`` filled, the step's thresholds ``eps`` (N, B) (threshold
+    mode), ``hood`` (2, N, B), the neighbourhood averages of :func:`agent_costs`
+    (neighbourhood reward only), and ``comm`` (B,), each copy's price of a broadcast. Updated in
+    place: the bookkeeping ``episode`` = (eps_prev, step_count, total_bcast, diverged,
+    truncated, rho, ys_max) and ``status`` (a copy reaching the horizon is finished). Written:
+    ``out`` = (obs (B, N, D) float32, the blocks fl, it, fg (rows above), done (B,): the copies
+    that ended in this step). ``consts`` = (coef, nb, bounds, ip, fp).
     """
+    X, H, kstep, status = state
+    bcount, acc, acc_agent = counters
+    eps_prev, step_count, total_bcast, diverged, truncated, rho, ys_max = episode
+    obs, fl, it, fg, done = out
+    coef, ip, fp = consts[0], consts[3], consts[4]
     N, B = bcount.shape
     span, cap = fp[F_SPAN], fp[F_ERROR_CAP]
     ew = fp[F_ERROR_WEIGHT]
@@ -368,7 +376,7 @@ def finish_step(X, H, kstep, status, bcount, acc, acc_agent, eps, eps_prev, step
     copies = np.arange(B)
     ys, y = outputs(X, coef, ip, ip[I_XS]), outputs(X, coef, ip, ip[I_X])
     us = navigator_input(X, H, ys, coef, ip)
-    _write_observations(obs, copies, ys, us, y, H, kstep, eps_prev, nb, bounds, ip, fp)
+    _write_observations(obs, copies, ys, us, y, H, kstep, eps_prev, consts)
     # The a-posteriori bound uses the largest |y| and |y_s| seen in the episode.
     _grow_maxima(copies, y, ys, rho, ys_max)
     return ended

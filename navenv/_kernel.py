@@ -148,6 +148,32 @@ else:
 #: the positional tuple it replaces, so the kernel's code and speed do not change.
 KernelNet = namedtuple("KernelNet", "M_row M_col M_val P_row P_col P_val c_out c_base C indptr src w out_ptr out_link R k c_val plant_rows")
 
+# The other groups of the integrator's arguments. The entry points (``advance``) take each as a
+# plain tuple in its field order and ``_borrow`` names it: numba types a named tuple argument in
+# Python, about 3 µs per argument and call, a plain one in C (an env step calls ``advance`` once).
+
+#: The copies' state (layout above): ``X``, ``H``, ``Q``, and per copy ``kstep`` (substeps since
+#: t = 0) and ``status`` (ST_RUNNING or ST_DIVERGED).
+State = namedtuple("State", "X H Q kstep status")
+#: What a call writes besides the state (``advance``): ``bcount`` the broadcasts, ``acc`` and
+#: ``acc_agent`` the errors' integrals, maxima and last values, ``rec`` the recorded states and
+#: ``ev`` the events, ``ev_count`` (1,) their count.
+Outputs = namedtuple("Outputs", "bcount acc acc_agent rec ev ev_count")
+#: The channel: its tables ``chan`` = (component table, per-link parameters, [buffer capacity,
+#: acknowledgements, reverse link of each link]) and its per-copy state ``CF``, ``CI``
+#: (``channel_offsets``; zero rows: the ideal channel).
+Channel = namedtuple("Channel", "chan CF CI")
+#: The work arrays of a call (``_setup``): ``Xn`` a stepped state, ``K`` its RK4 stages, ``Xs``,
+#: ``W``, ``ts`` and ``tb`` rk4's stage state, workspace and times and the pieces' start times,
+#: ``scr`` the generated batched step's block; for the trigger and the event locator ``PHI``
+#: (N, B) the trigger functions, ``G`` (3, B), ``tt`` (B) the instants they are taken at, ``ok``
+#: (B) the finite check, ``cand`` (N) the candidate agents, ``every`` = arange(N) and ``Kn``
+#: (5, n + p) a navigator's stages.
+Scratch = namedtuple("Scratch", "Xn K Xs W ts tb scr PHI G tt ok cand every Kn")
+#: The network's generated steps as callables (single-copy and batched) and ``fast_on``, which
+#: one runs (``advance``).
+Steps = namedtuple("Steps", "fast batch fast_on")
+
 
 # Trigger kinds (navenv.triggers maps its classes onto these).
 TRIG_NONE = 0
@@ -1371,9 +1397,8 @@ def _navigators_step(b, s, X, Xn, H, net, dims, agents, na, Kn):
 
 
 @jit()
-def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, Q, W, net, dims,
-                     terms, trig, lapnorm, PHI, G, tt, bcount, ev, ev_count, xmax, ok, chan, CF,
-                     CI, fast, batch, scr, fast_on, callback, cand, every, Kn):
+def _locate_and_step(b, t0, dt, have_full, continuous, state, net, dims, terms, trig, lapnorm,
+                     xmax, out, channel, scratch, steps, callback):
     """Advance copy b over one substep [t0, t0 + dt] in pieces: each event inside it is located
     and fired exactly, and the substep is split at each packet arrival.
 
@@ -1381,8 +1406,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     navigators' rows (2: ``_navigators_step``; the whole copy is not stepped), or nothing
     (0). Either way the first piece sees the numbers of the full step. ``continuous``: the
     trigger is checked inside the substep. Returns False when the state diverged (X[:, b] then
-    holds the last finite state). ``cand`` (N) is scratch, ``every`` = arange(N), ``Kn``
-    (5, n + p) scratch.
+    holds the last finite state). ``scratch`` and ``steps``: ``_setup``'s.
 
     The trigger reads only the navigators (and the held values), whose rows of a whole-copy
     step are those of ``_navigator_step`` bit for bit: after an event the rest of the substep is
@@ -1391,8 +1415,13 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     that found the first (a whole-copy look-ahead after each event made it 2k; at N = 10^4 a
     whole step is the whole cost of an event). A copy that diverges inside the substep is
     caught at the first whole step that leaves the bound; the events before it fire."""
+    X, H, Q = state.X, state.H, state.Q
+    bcount, ev, ev_count = out.bcount, out.ev, out.ev_count
+    chan, CF, CI = channel
+    Xn, K, Xs, W, ts, tb, scr, PHI, G, tt, ok, cand, every, Kn = scratch
+    fast, batch, fast_on = steps
     N = dims[0]
-    channel = CF.shape[0] > 0
+    has_channel = CF.shape[0] > 0
     o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
     t = t0
     t_end = t0 + dt
@@ -1406,13 +1435,13 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
     stateful = _stateful(trig)
     full = have_full
     for _piece in range(1000000):
-        if channel and CF[o_tn, b] <= t + ttol:
+        if has_channel and CF[o_tn, b] <= t + ttol:
             deliver_due(b, t + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
             full = 0
         h = t_end - t
         if h <= tol:
             break
-        if channel and CF[o_tn, b] < t_end - ttol:
+        if has_channel and CF[o_tn, b] < t_end - ttol:
             h = CF[o_tn, b] - t
         gc = -1.0
         if continuous:
@@ -1530,21 +1559,20 @@ def _locate_and_step(b, t0, dt, have_full, continuous, X, Xn, K, Xs, ts, tb, H, 
                 if PHI[i, b] == best:
                     PHI[i, b] = 0.0
         _fire(PHI, t, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
-    if channel:
+    if has_channel:
         deliver_due(b, t_end + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
     return True
 
 
-def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                   lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
-                   scratch, fast, batch, fast_on, callback):
-    """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``).
-
-    ``scratch`` = ``_scratch(...)`` and the batched step's scratch block; ``fast``, ``batch``:
-    the generated steps, ``fast_on`` which one to use (``advance``). The scratch is packed so
-    that a call has at most 30 arguments: Python passes more as ``*args``, which numba cannot
-    inline."""
-    Xn, K, Xs, W, ts, tb, scr = scratch
+def _advance_chunk(b0, nb, nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out,
+                   channel, scratch, steps, callback):
+    """Advance copies b0 .. b0 + nb - 1 by nsub substeps of dt (see ``advance``; ``scratch``
+    and ``steps``: ``_setup``'s)."""
+    X, H, Q, kstep, status = state
+    bcount, acc, acc_agent, rec, ev, ev_count = out
+    chan, CF, CI = channel
+    Xn, K, Xs, W, ts, tb, scr, PHI, G, tt, ok, _, every, Kn = scratch
+    fast, batch, fast_on = steps
     N = dims[0]
     S = X.shape[0]
     B = X.shape[1]
@@ -1552,21 +1580,14 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
     stateful = _stateful(trig)
     sample_every = trig[2]
     continuous = kind != TRIG_NONE and sample_every == 0
-    channel = CF.shape[0] > 0
+    has_channel = CF.shape[0] > 0
     o_tn = channel_offsets(dims[4], chan[2][0], dims[2])[4]
     ttol = TIME_TOL_REL * dt
     Cm = net.C
-    PHI = np.empty((N, B))
-    G = np.empty((3, B))
-    tt = np.empty(B)
     E = np.empty((2 + 2 * N, B))
-    ok = np.empty(B, dtype=np.int64)
     fired = np.zeros(B, dtype=np.int64)
     stepped = np.zeros(B, dtype=np.int64)
     take = np.zeros(B, dtype=np.bool_)
-    cand = np.empty(N, dtype=np.int64)  # the event locator's scratch
-    every = np.arange(N)
-    Kn = np.empty((5, dims[1] + dims[3]))
     # Broadcasts requested at the start of the call (t = 0, or the env's broadcast actions).
     for b in range(b0, b0 + nb):
         if status[b] != ST_RUNNING:
@@ -1631,7 +1652,7 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
             trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, every, N)
             for b in range(b0, b0 + nb):
                 fired[b] = 1 if _max_over(PHI, b, every, N) >= 0.0 else 0
-        if channel:
+        if has_channel:
             # A packet arriving inside the substep changes the held values there: the full
             # step is not valid for that copy.
             for b in range(b0, b0 + nb):
@@ -1658,11 +1679,10 @@ def _advance_chunk(b0, nb, nsub, dt, X, H, Q, kstep, status, force, net, dims, t
             good = ok[b] == 1 or fired[b] != 0
             if good and fired[b] != 0:
                 full = 0 if fired[b] == 2 else (2 if ahead or ok[b] == 0 else 1)
-                good = _locate_and_step(b, tb[b], dt, full, continuous, X, Xn, K, Xs,
-                                        ts, tb, H, Q, W, net, dims, terms, trig, lapnorm, PHI, G,
-                                        tt, bcount, ev, ev_count, xmax, ok, chan, CF, CI,
-                                        fast, batch, scr, fast_on, callback, cand, every, Kn)
-            elif good and channel and CF[o_tn, b] <= tb[b] + dt + ttol:
+                good = _locate_and_step(b, tb[b], dt, full, continuous, state, net, dims, terms,
+                                        trig, lapnorm, xmax, out, channel, scratch, steps,
+                                        callback)
+            elif good and has_channel and CF[o_tn, b] <= tb[b] + dt + ttol:
                 deliver_due(b, tb[b] + dt + ttol, H, net, dims, chan, CF, CI, ev, ev_count)
             busy = fired[b] == 1
             if not good:
@@ -1719,49 +1739,57 @@ def _scratch(N, n, m, p, B):
     return Xn, K, Xs, W, ts, tb
 
 
-def advance(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
-            bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on,
-            callback):
+def advance(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel,
+            fast_addr, fast_on, callback):
     """Advance every copy by nsub substeps of dt, firing the trigger's events exactly.
 
-    ``force[i, b]`` makes agent i of copy b broadcast at the start. ``bcount`` (N, B) counts
-    broadcasts, ``acc`` (6, B) accumulates [integral of e_nav, integral of e_real, max e_nav,
-    max e_real, last e_nav, last e_real] (trapezoid on the substep grid), ``acc_agent`` (4N, B) the
-    per-agent integrals and last values; ``rec`` (nsub + 1, S, B) records X when it has rows and
-    ``ev`` (cap, 5) records each broadcast and delivery (``_record_event``) when it has rows
-    (``ev_count[0]`` counts them all, so ``ev_count[0] > cap`` means the buffer was too small).
-    ``chan`` = (component table, per-link parameters, [buffer capacity]) and its state ``CF``,
-    ``CI`` (zero rows: the ideal channel). Copies whose state leaves |x| <= xmax or turns
-    non-finite stop with status ST_DIVERGED, keeping their last finite state. ``fast_on``: 1 =
-    ``fast_addr`` is the network's generated single-copy step (used for one copy only), 2 = its
-    generated batched step (any B), 0 = the generic rk4.
+    ``state``, ``out`` and ``channel`` are plain tuples in the field order of ``State``,
+    ``Outputs`` and ``Channel``. ``force[i, b]`` makes agent i of copy b broadcast at the start.
+    ``out``: ``bcount`` (N, B) counts broadcasts, ``acc`` (6, B) accumulates [integral of e_nav,
+    integral of e_real, max e_nav, max e_real, last e_nav, last e_real] (trapezoid on the
+    substep grid), ``acc_agent`` (4N, B) the per-agent integrals and last values; ``rec``
+    (nsub + 1, S, B) records X when it has rows and ``ev`` (cap, 5 + m) records each broadcast
+    and delivery (``_record_event``) when it has rows (``ev_count[0]`` counts them all, so
+    ``ev_count[0] > cap`` means the buffer was too small). ``channel``: the channel's tables and
+    state (zero rows of ``CF`` and ``CI``: the ideal channel). Copies whose state leaves
+    |x| <= xmax or turns non-finite stop with status ST_DIVERGED, keeping their last finite
+    state. ``fast_on``: 1 = ``fast_addr`` is the network's generated single-copy step (used for
+    one copy only), 2 = its generated batched step (any B), 0 = the generic rk4.
 
     Plain Python, in both builds: it picks ``advance_one`` (one copy) or ``advance_many``, two
     compiled entry points, so that a run compiles only the one it uses (each holds a whole copy
     of ``_advance_chunk``, the larger part of the kernel's cold compile).
     """
-    entry = advance_one if X.shape[1] == 1 else advance_many
-    entry(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax, bcount,
-          acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on, callback)
+    entry = advance_one if state[0].shape[1] == 1 else advance_many
+    entry(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel, fast_addr,
+          fast_on, callback)
 
 
 @jit(inline="always")
 def _setup(X, Q, dims, fast_addr, fast_on):
-    # The scratch of ``_advance_chunk`` and the generated steps as callables.
+    # The work arrays of ``_advance_chunk`` and the generated steps as callables.
     N, n, m, p = dims[0], dims[1], dims[2], dims[3]
-    Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, X.shape[1])
+    B = X.shape[1]
+    Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
     d = local_offsets(n, m, p)[8]
     scr = np.empty((block_offsets(N, n, m, d)[5] + Q.shape[0]) * BLOCK if fast_on == 2 else 0)
-    return (Xn, K, Xs, W, ts, tb, scr), _step_at(fast_addr), _batch_step_at(fast_addr)
+    scratch = Scratch(Xn, K, Xs, W, ts, tb, scr, np.empty((N, B)), np.empty((3, B)), np.empty(B),
+                      np.empty(B, dtype=np.int64), np.empty(N, dtype=np.int64), np.arange(N),
+                      np.empty((5, n + p)))
+    return scratch, Steps(_step_at(fast_addr), _batch_step_at(fast_addr), fast_on)
 
 
 @jit(inline="always")
-def _borrow(X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent, rec, ev,
-            ev_count, CF, CI):
-    return (_borrowed(X), _borrowed(H), _borrowed(Q), _borrowed(kstep), _borrowed(status),
+def _borrow(state, force, dims, terms, trig, out, channel):
+    # The entry point's arguments as borrowed views, the groups named.
+    X, H, Q, kstep, status = state
+    bcount, acc, acc_agent, rec, ev, ev_count = out
+    chan, CF, CI = channel
+    return (State(_borrowed(X), _borrowed(H), _borrowed(Q), _borrowed(kstep), _borrowed(status)),
             _borrowed(force), _borrowed(dims), _borrowed(terms), _borrowed(trig),
-            _borrowed(bcount), _borrowed(acc), _borrowed(acc_agent), _borrowed(rec),
-            _borrowed(ev), _borrowed(ev_count), _borrowed(CF), _borrowed(CI))
+            Outputs(_borrowed(bcount), _borrowed(acc), _borrowed(acc_agent), _borrowed(rec),
+                    _borrowed(ev), _borrowed(ev_count)),
+            Channel(chan, _borrowed(CF), _borrowed(CI)))
 
 
 @jit(inline="always")
@@ -1775,47 +1803,43 @@ def _borrow_net(net):
 
 
 @jit()
-def advance_one(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
-                bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on,
-                callback):
+def advance_one(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel,
+                fast_addr, fast_on, callback):
     """``advance`` for one copy (X has one column)."""
-    scratch, fast, batch = _setup(X, Q, dims, fast_addr, fast_on)
-    (X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent, rec, ev, ev_count,
-     CF, CI) = _borrow(X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent,
-                       rec, ev, ev_count, CF, CI)
+    state, force, dims, terms, trig, out, channel = _borrow(state, force, dims, terms, trig, out,
+                                                            channel)
     net = _borrow_net(net)
-    _advance_one(0, 1, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm,
-                 xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, scratch, fast,
-                 batch, fast_on, callback)
+    scratch, steps = _setup(state.X, state.Q, dims, fast_addr, fast_on)
+    _advance_one(0, 1, nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out,
+                 channel, scratch, steps, callback)
 
 
 @jit()
-def advance_many(nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig, lapnorm, xmax,
-                 bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI, fast_addr, fast_on,
-                 callback):
+def advance_many(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel,
+                 fast_addr, fast_on, callback):
     """``advance`` for any number of copies."""
-    if fast_on == 1 and X.shape[1] != 1:
-        fast_on = 0
-    scratch, fast, batch = _setup(X, Q, dims, fast_addr, fast_on)
-    (X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent, rec, ev, ev_count,
-     CF, CI) = _borrow(X, H, Q, kstep, status, force, dims, terms, trig, bcount, acc, acc_agent,
-                       rec, ev, ev_count, CF, CI)
+    state, force, dims, terms, trig, out, channel = _borrow(state, force, dims, terms, trig, out,
+                                                            channel)
     net = _borrow_net(net)
-    advance_chunk(0, X.shape[1], nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                  lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
-                  scratch, fast, batch, fast_on, callback)
+    if fast_on == 1 and state.X.shape[1] != 1:
+        fast_on = 0
+    scratch, steps = _setup(state.X, state.Q, dims, fast_addr, fast_on)
+    advance_chunk(0, state.X.shape[1], nsub, dt, state, force, net, dims, terms, trig, lapnorm,
+                  xmax, out, channel, scratch, steps, callback)
 
 
 @jit(parallel=True)
-def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims, terms, trig,
-                     lapnorm, xmax, bcount, acc, acc_agent, rec, ev, ev_count, chan, CF, CI,
-                     fast_addr, fast_on):
+def advance_parallel(nchunks, nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out,
+                     channel, fast_addr, fast_on):
     """``advance_many`` over ``nchunks`` contiguous groups of copies in parallel threads.
 
     Each thread works on contiguous copies of its columns (starting at column 0, which keeps
     the inner loops vectorised) and writes them back. Copies are independent, so every copy
     gets exactly the numbers of a serial run. Event recording is not supported here (pass
     ``ev`` with zero rows)."""
+    X, H, Q, kstep, status = state
+    bcount, acc, acc_agent, rec, ev, ev_count = out
+    chan, CF, CI = channel
     B = X.shape[1]
     size = (B + nchunks - 1) // nchunks
     for c in prange(nchunks):
@@ -1838,9 +1862,9 @@ def advance_parallel(nchunks, nsub, dt, X, H, Q, kstep, status, force, net, dims
             else:
                 rc = np.zeros((0, X.shape[0], b1 - b0))
             # A one-copy block too: the one-copy entry point would be one more compile, for
-            # the same numbers.
-            advance_many(nsub, dt, Xc, Hc, Qc, kc, sc, fc, net, dims, terms, trig, lapnorm,
-                         xmax, bc, ac, aac, rc, ev, ev_count, chan, cfc, cic, fast_addr,
+            # the same numbers. Plain tuples, as the serial calls pass: one compile of it.
+            advance_many(nsub, dt, (Xc, Hc, Qc, kc, sc), fc, net, dims, terms, trig, lapnorm,
+                         xmax, (bc, ac, aac, rc, ev, ev_count), (chan, cfc, cic), fast_addr,
                          2 if fast_on == 2 else 0, None)
             X[:, b0:b1] = Xc
             H[:, b0:b1] = Hc

@@ -507,8 +507,7 @@ class NCSCore:
         nb = np.where(self._nb_mask, self._nb_link, -1).astype(np.int64)
         bounds = np.stack([self._obs_lo, self._obs_hi])
         self._ip, self._fp = ip, fp
-        #: The arguments of ``_env_kernel.observe`` and ``finish_step`` after their per-step
-        #: arrays.
+        #: The constants of ``_env_kernel.observe`` and ``finish_step`` (their ``consts``).
         self._consts = (coef, nb, bounds, ip, fp)
 
     # -- spaces-related sizes ------------------------------------------------------------------
@@ -985,9 +984,11 @@ class NCSCore:
         fg = np.empty((EK.FG_ROWS, B, N), dtype=np.bool_)
         done = np.empty(B, dtype=np.bool_)
         ended = EK.finish_step(
-            st.X, st.H, st.kstep, st.status, c.bcount, c.acc, c.acc_agent, eps, self._eps_prev,
-            self._step_count, self._total_bcast, self._diverged, self._truncated, self._rho,
-            self._ys_max, hood, self.comm_cost, obs, fl, it, fg, done, *self._consts,
+            (st.X, st.H, st.kstep, st.status), (c.bcount, c.acc, c.acc_agent), eps, hood,
+            self.comm_cost,
+            (self._eps_prev, self._step_count, self._total_bcast, self._diverged,
+             self._truncated, self._rho, self._ys_max),
+            (obs, fl, it, fg, done), self._consts,
         )  # fmt: skip
         self._write_python_fields(obs)
         return obs, (fl, it, fg), done, ended
@@ -1015,7 +1016,7 @@ class NCSCore:
         if out is None:
             out = np.empty((self.B, self.N, self.layout.size), dtype=np.float32)
         copies = np.arange(self.B) if copies is None else np.asarray(copies, dtype=np.int64)
-        EK.observe(out, copies, st.X, st.H, st.kstep, self._eps_prev, *self._consts)
+        EK.observe(out, copies, st.X, st.H, st.kstep, self._eps_prev, self._consts)
         self._write_python_fields(out, copies)
         return out
 

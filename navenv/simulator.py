@@ -62,7 +62,8 @@ class BatchState:
         return {**self.__dict__, "_args": {}}
 
     def channel_args(self) -> tuple:
-        """``(chan, CF, CI)`` for the kernel: zero-row arrays stand for the ideal channel."""
+        """``(chan, CF, CI)``, the kernel's ``Channel``: zero-row arrays stand for the ideal
+        channel."""
         if self.chan is None:
             empty = self._args.get("channel")
             if empty is None or empty[1].shape[1] != self.B:
@@ -272,10 +273,12 @@ def advance(
                 ev, ev_count = args_memo["events"] = (np.zeros((0, 5 + network.m)),
                                                       np.zeros(1, dtype=np.int64))
             ev_count[0] = 0
+        # The kernel's State, Outputs and Channel as plain tuples (``_kernel.advance``).
         args = (
-            nsub, dt, state.X, state.H, state.Q, state.kstep, state.status, force, pk.net,
-            pk.dims, prep[2], trig, pk.lapnorm, xmax, counters.bcount, counters.acc,
-            counters.acc_agent, rec, ev, ev_count, *state.channel_args(), *fast_args,
+            nsub, dt, (state.X, state.H, state.Q, state.kstep, state.status), force, pk.net,
+            pk.dims, prep[2], trig, pk.lapnorm, xmax,
+            (counters.bcount, counters.acc, counters.acc_agent, rec, ev, ev_count),
+            state.channel_args(), *fast_args,
         )  # fmt: skip
         if cb is not None:
             _build.pure.advance(*args, cb)

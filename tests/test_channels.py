@@ -254,11 +254,11 @@ def test_compiled_and_plain_builds_agree_under_a_channel(x0_paper):
         from navenv.simulator import Counters
         c = Counters.zeros(NET.N, 1)
         ev = np.zeros((0, 6))
-        build.advance(300, 1e-3, st.X, st.H, st.Q, st.kstep, st.status,
+        build.advance(300, 1e-3, (st.X, st.H, st.Q, st.kstep, st.status),
                       np.ones((NET.N, 1), dtype=np.bool_), pk.net, pk.dims, st.terms,
-                      np.array([trig.kind, 0, 0, 0]), pk.lapnorm, 1e6, c.bcount, c.acc,
-                      c.acc_agent, np.zeros((0, st.X.shape[0], 1)), ev, np.zeros(1, np.int64),
-                      *st.channel_args(), 0, 0, None)
+                      np.array([trig.kind, 0, 0, 0]), pk.lapnorm, 1e6,
+                      (c.bcount, c.acc, c.acc_agent, np.zeros((0, st.X.shape[0], 1)), ev,
+                       np.zeros(1, np.int64)), st.channel_args(), 0, 0, None)
         res.append((st.X.copy(), st.CI.copy(), c.bcount.copy()))
     np.testing.assert_allclose(res[0][0], res[1][0], rtol=0, atol=1e-12)
     assert np.array_equal(res[0][1], res[1][1]) and np.array_equal(res[0][2], res[1][2])

@@ -208,8 +208,11 @@ def test_kernel_trigger_code_is_pinned_to_its_semantics_version():
 # 983e7c6d472253a0: the network read by name (KernelNet), and the internal state of a trigger
 # carried by _trial_state/_accept_state (the dynamic trigger's eta, or a plug-in's state): the
 # dynamic trigger calls the same _dynamic_eta, so the built-ins' numbers are unchanged.
+# 5a5a47505b0c12a6: _locate_and_step takes its arguments in named tuples (the copies' state,
+# outputs, channel, scratch and generated steps) and unpacks them: the same operations (the
+# agreement and codegen tests pin the numbers).
 PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "b6b9dbb5bc41ef8b", "74bfe4d63d0a7848",
-              "5b5545180f3d175e", "983e7c6d472253a0"}}
+              "5b5545180f3d175e", "983e7c6d472253a0", "5a5a47505b0c12a6"}}
 
 
 def test_the_level_slice_scales_only_the_threshold_level_and_holds_the_point():
