@@ -144,13 +144,15 @@ else:
 #: ``indptr``, ``src``, ``w`` the in-links of each receiver (CSR: sender and weight);
 #: ``out_ptr``, ``out_link`` the out-links of each sender (CSR over the link index); ``R``, ``k``
 #: the affine map from held values to each agent's constant input (``_refresh_constant``);
-#: ``plant_rows`` the rows of the real plants in X. A named tuple is the same object to numba as
-#: the positional tuple it replaces, so the kernel's code and speed do not change.
+#: ``plant_rows`` the rows of the real plants in X. A named tuple has the layout of the
+#: positional tuple it replaces, so the kernel's code does not change (the entry points take it
+#: as a plain tuple: see below).
 KernelNet = namedtuple("KernelNet", "M_row M_col M_val P_row P_col P_val c_out c_base C indptr src w out_ptr out_link R k c_val plant_rows")
 
-# The other groups of the integrator's arguments. The entry points (``advance``) take each as a
-# plain tuple in its field order and ``_borrow`` names it: numba types a named tuple argument in
-# Python, about 3 µs per argument and call, a plain one in C (an env step calls ``advance`` once).
+# The other groups of the integrator's arguments. The compiled entry points take each (and the
+# network) as a plain tuple in its field order, and ``_borrow`` names it: numba types a named
+# tuple argument in Python, about 3 µs per argument and call, a plain one in C (an env step calls
+# the integrator once).
 
 #: The copies' state (layout above): ``X``, ``H``, ``Q``, and per copy ``kstep`` (substeps since
 #: t = 0) and ``status`` (ST_RUNNING or ST_DIVERGED).
@@ -1743,26 +1745,27 @@ def advance(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, 
             fast_addr, fast_on, callback):
     """Advance every copy by nsub substeps of dt, firing the trigger's events exactly.
 
-    ``state``, ``out`` and ``channel`` are plain tuples in the field order of ``State``,
-    ``Outputs`` and ``Channel``. ``force[i, b]`` makes agent i of copy b broadcast at the start.
-    ``out``: ``bcount`` (N, B) counts broadcasts, ``acc`` (6, B) accumulates [integral of e_nav,
-    integral of e_real, max e_nav, max e_real, last e_nav, last e_real] (trapezoid on the
-    substep grid), ``acc_agent`` (4N, B) the per-agent integrals and last values; ``rec``
-    (nsub + 1, S, B) records X when it has rows and ``ev`` (cap, 5 + m) records each broadcast
-    and delivery (``_record_event``) when it has rows (``ev_count[0]`` counts them all, so
-    ``ev_count[0] > cap`` means the buffer was too small). ``channel``: the channel's tables and
-    state (zero rows of ``CF`` and ``CI``: the ideal channel). Copies whose state leaves
-    |x| <= xmax or turns non-finite stop with status ST_DIVERGED, keeping their last finite
-    state. ``fast_on``: 1 = ``fast_addr`` is the network's generated single-copy step (used for
-    one copy only), 2 = its generated batched step (any B), 0 = the generic rk4.
+    ``state``, ``net``, ``out`` and ``channel``: a ``State``, ``KernelNet``, ``Outputs`` and
+    ``Channel``, or plain tuples in their field order. ``force[i, b]`` makes agent i of copy b
+    broadcast at the start. ``out``: ``bcount`` (N, B) counts broadcasts, ``acc`` (6, B)
+    accumulates [integral of e_nav, integral of e_real, max e_nav, max e_real, last e_nav, last
+    e_real] (trapezoid on the substep grid), ``acc_agent`` (4N, B) the per-agent integrals and
+    last values; ``rec`` (nsub + 1, S, B) records X when it has rows and ``ev`` (cap, 5 + m)
+    records each broadcast and delivery (``_record_event``) when it has rows (``ev_count[0]``
+    counts them all, so ``ev_count[0] > cap`` means the buffer was too small). ``channel``: the
+    channel's tables and state (zero rows of ``CF`` and ``CI``: the ideal channel). Copies whose
+    state leaves |x| <= xmax or turns non-finite stop with status ST_DIVERGED, keeping their
+    last finite state. ``fast_on``: 1 = ``fast_addr`` is the network's generated single-copy
+    step (used for one copy only), 2 = its generated batched step (any B), 0 = the generic rk4.
 
     Plain Python, in both builds: it picks ``advance_one`` (one copy) or ``advance_many``, two
     compiled entry points, so that a run compiles only the one it uses (each holds a whole copy
     of ``_advance_chunk``, the larger part of the kernel's cold compile).
     """
     entry = advance_one if state[0].shape[1] == 1 else advance_many
-    entry(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel, fast_addr,
-          fast_on, callback)
+    # Plain tuples, as the simulator passes them: one compile of each entry point.
+    entry(nsub, dt, tuple(state), force, tuple(net), dims, terms, trig, lapnorm, xmax, tuple(out),
+          tuple(channel), fast_addr, fast_on, callback)
 
 
 @jit(inline="always")
@@ -1794,6 +1797,7 @@ def _borrow(state, force, dims, terms, trig, out, channel):
 
 @jit(inline="always")
 def _borrow_net(net):
+    net = KernelNet(*net)
     return KernelNet(
         _borrowed(net.M_row), _borrowed(net.M_col), _borrowed(net.M_val), _borrowed(net.P_row),
         _borrowed(net.P_col), _borrowed(net.P_val), _borrowed(net.c_out), _borrowed(net.c_base),

@@ -273,10 +273,10 @@ def advance(
                 ev, ev_count = args_memo["events"] = (np.zeros((0, 5 + network.m)),
                                                       np.zeros(1, dtype=np.int64))
             ev_count[0] = 0
-        # The kernel's State, Outputs and Channel as plain tuples (``_kernel.advance``).
+        # The kernel's State, KernelNet, Outputs and Channel as plain tuples (``_kernel.advance``).
         args = (
-            nsub, dt, (state.X, state.H, state.Q, state.kstep, state.status), force, pk.net,
-            pk.dims, prep[2], trig, pk.lapnorm, xmax,
+            nsub, dt, (state.X, state.H, state.Q, state.kstep, state.status), force,
+            tuple(pk.net), pk.dims, prep[2], trig, pk.lapnorm, xmax,
             (counters.bcount, counters.acc, counters.acc_agent, rec, ev, ev_count),
             state.channel_args(), *fast_args,
         )  # fmt: skip
