@@ -9,6 +9,9 @@ hits both sides. Printed: every pair and the median of each side.
   500 substeps, Never and Event(0.4), one and two threads), best of 8 per process, in
   agent-substeps/s, with both trees' generated steps compiled first (``NAVENV_SPECIALISE=0``
   in the environment compares the generic kernels);
+- ``--one``: one copy, what ``simulate`` and a one-copy env run: ``navenv.simulate`` of the
+  paper scenario for 10 s with Never and Event(0.4) in runs/s, and 200 steps of a one-copy
+  ``NCSCore`` (threshold 0.4) in steps/s, best of 8 per process after the same one-off compile;
 - ``--compile``: the cold compile of ``simulate`` and an env step (``benchmarks.compile_times
   --what all``'s measurement) with empty numba and step caches, in seconds of CPU.
 
@@ -57,6 +60,37 @@ for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4))):
 print(json.dumps(out))
 """
 
+_ONE = r"""
+import json, time
+import numpy as np
+import navenv
+from navenv import triggers as T
+from navenv.env_core import NCSCore
+
+net = navenv.scenarios.paper("quadratic", omega=30.0)
+x0 = np.random.default_rng(0).uniform(-5, 5, net.N)
+out = {}
+for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4))):
+    navenv.simulate(net, trig, x0, 0.01)
+    best = float("inf")
+    for _ in range(8):
+        t0 = time.perf_counter()
+        navenv.simulate(net, trig, x0, 10.0)
+        best = min(best, time.perf_counter() - t0)
+    out[f"simulate 10 s, {name} (runs/s)"] = 1 / best
+core = NCSCore(1, autoreset=True, action_mode="threshold")
+core.reset(seed=0)
+act = np.full((1, core.N, 1), 0.4)
+best = float("inf")
+for _ in range(8):
+    t0 = time.perf_counter()
+    for _ in range(200):
+        core.step(act)
+    best = min(best, time.perf_counter() - t0)
+out["env step, one copy (steps/s)"] = 200 / best
+print(json.dumps(out))
+"""
+
 _COMPILE = r"""
 import json, time
 import numpy as np
@@ -88,10 +122,14 @@ def main(argv=None) -> dict:
                                  description=__doc__.split("\n\n")[0])  # fmt: skip
     ap.add_argument("--base", required=True, metavar="REF", help="the commit to compare with")
     ap.add_argument("--pairs", type=int, default=3, help="alternated pairs (3)")
-    ap.add_argument("--compile", action="store_true", help="measure the cold compile instead")
+    what = ap.add_mutually_exclusive_group()
+    what.add_argument("--compile", action="store_true", help="measure the cold compile instead")
+    what.add_argument(
+        "--one", action="store_true", help="measure one copy instead: simulate and an env step"
+    )
     args = ap.parse_args(argv)
     here = Path(__file__).resolve().parents[1]
-    code = _COMPILE if args.compile else _CORE
+    code = _COMPILE if args.compile else _ONE if args.one else _CORE
     sides: dict[str, list[dict]] = {"base": [], "this tree": []}
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "base"
