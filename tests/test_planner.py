@@ -50,3 +50,22 @@ def test_planner_refuses_a_channel_and_a_hold_without_threshold():
         evaluate([p], 2, 10**6, channel="delay:0.01", **FAST)
     with pytest.raises(InvalidArgumentError, match="gap-threshold"):
         PL.RolloutPlanner(make_trigger("dynamic:0.03,0.5,1,2,0.5,0.1"), 0.02, hold=True)
+
+
+def test_the_planner_file_is_refused_beside_another_front(tmp_path):
+    import json
+
+    from train.front import default_front_path, env_key, front_digest
+    from train.main import load_planner
+
+    front = json.loads(default_front_path({"scenario": "paper"}).read_text())
+    rows = {"rows": [], "key": env_key({"scenario": "paper"}), "front_sha256": front_digest(front)}
+    path = tmp_path / "paper_planner.json"
+    path.write_text(json.dumps(rows))
+    assert load_planner(path) is not None
+    other = dict(front, curves={"tuned": front["curves"]["tuned"][1:]})
+    other_path = tmp_path / "paper.json"
+    other_path.write_text(json.dumps(other))
+    assert load_planner(path, front_path=other_path) is None  # another front: its bases differ
+    path.write_text(json.dumps(dict(rows, front_sha256=None)))
+    assert load_planner(path) is None

@@ -67,7 +67,10 @@ def test_built_from_the_front_by_training_return():
     assert rule.rules[0].name == cheap["policy"]
     assert rule.rules[-1].name == dear["policy"]
     # An anchor between two of the same rule changes nothing and is dropped.
-    same = priced_name(front, [0.5, 0.51, 0.52], 0.05, 1.0)
+    prices = np.geomspace(0.3, 1.0, 60)
+    picks = [best_at(points, c, 0.05, 1.0)["policy"] for c in prices]
+    k = next(k for k in range(len(prices) - 2) if picks[k] == picks[k + 2])
+    same = priced_name(front, list(prices[k:k + 3]), 0.05, 1.0)
     assert same.count("=") == 2
 
 

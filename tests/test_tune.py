@@ -12,7 +12,7 @@ import pytest
 from train import front as F
 from train import tune as TU
 from train.evaluate import EVAL_SEED, TRAIN_SEED_LIMIT, evaluate
-from train.families import FAMILIES, BatchEvaluator, Space, policy_name
+from train.families import FAMILIES, BatchEvaluator, Space, bound_hits, policy_name
 from train.search import Point, front, interpolate, thin
 
 # Short episodes: the tests check the machinery, not the numbers.
@@ -38,6 +38,22 @@ def test_same_seed_and_budget_give_the_same_front(tiny_tune):
                     degree_rate=None, validation_episodes=4, seed=TU.TUNE_SEED + 17, threads=1,
                     progress=None)  # fmt: skip
     assert _key(other["front"]) != _key(tiny_tune["front"])
+
+
+def test_a_warm_started_front_is_nowhere_above_its_start(tiny_tune):
+    # A front of three times the budget; the tiny one alone lies above it somewhere.
+    start = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=2.0,
+                    degree_rate=None, validation_episodes=4, threads=1, progress=None)["front"]
+
+    def above(pts):
+        return [p.rate for p in start if interpolate(pts, p.rate) > p.error * (1 + 1e-12)]
+
+    assert above(tiny_tune["front"])
+    warm = [{"space": p.label, "params": p.params.tolist()} for p in start]
+    again = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=0.7,
+                    degree_rate=None, validation_episodes=4, threads=1, progress=None,
+                    warm_start=warm)  # fmt: skip
+    assert above(again["front"]) == []
 
 
 def test_training_and_heldout_seeds_never_overlap(tiny_tune):
@@ -157,6 +173,39 @@ def test_shipped_front_is_dense_and_holds_parameters():
     for e in tuned:
         fam = FAMILIES[e["space"].split("/")[0]]
         assert e["policy"] == policy_name(fam, np.asarray(e["params"]))
+
+
+def test_a_point_on_a_soft_bound_is_reported_and_a_hard_bound_is_not():
+    fam = FAMILIES["combined@native"]
+    inside = np.array([[d.value(0.5) for d in fam.dims]] * 4)
+    assert bound_hits("combined@native", inside) == []
+    on_c0 = inside.copy()
+    on_c0[2, 0] = fam.dims[0].hi  # one agent's level on the box's top (per-degree sets)
+    assert bound_hits("combined@native/degree", on_c0) == ["c0"]
+    # The decaying term switched off (c1 at its floor), and the offset at a level that no
+    # longer matters, are the rule's own limits, not the box's.
+    off = inside.copy()
+    off[:, 1] = fam.dims[1].lo
+    off[:, 0] = fam.dims[0].lo
+    assert bound_hits("combined@native", off) == []
+    held = np.array([[FAMILIES["combined@threshold"].dims[0].lo, 0.1, 0.5, 0.01]] * 4)
+    assert bound_hits("combined@threshold", held) == []  # the env's threshold floor
+    pts = [Point("combined@native", None, on_c0, 2.0, 0.03, -15.0),
+           Point("combined@native", None, on_c0, 12.5, 0.005, -15.0)]
+    assert TU.front_bound_hits(pts) == [{"space": "combined@native", "rate": 2.0,
+                                         "parameters": ["c0"]}]  # fmt: skip
+
+
+def test_no_shipped_front_point_is_stopped_by_its_box():
+    # The paper front of 2026-12-21 sat on c0's floor at every rate over 2.5-10 /s: its box
+    # made the bar weaker than the rules are. Below 0.75 /s three dynamic points still sit on
+    # the top of eta0's or beta's box (docs/baselines.md, "The shipped front"): open.
+    data = F.load_front(F.default_front_path({"scenario": "paper"}), {"scenario": "paper"})
+    inside = [e for e in data["curves"]["tuned"] if 0.5 <= e["train"]["rate"] <= 10.0]
+    recorded = [(h["space"], h["rate"], h["parameters"]) for h in data["bound_hits"]]
+    assert recorded == [(e["space"], e["train"]["rate"], bound_hits(e["space"], e["params"]))
+                        for e in inside if bound_hits(e["space"], e["params"])]
+    assert [h for h in recorded if h[1] >= 0.75] == []
 
 
 def trigger_code_digest() -> str:

@@ -16,7 +16,7 @@ the same initial states (common random numbers).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from navenv.env_core import NCSCore
 from navenv.errors import InvalidArgumentError
 from navenv.simulator import Counters, advance
 
-__all__ = ["FAMILIES", "BatchEvaluator", "Dim", "Family", "Space", "default_spaces",
+__all__ = ["FAMILIES", "BatchEvaluator", "Dim", "Family", "Space", "bound_hits", "default_spaces",
            "degree_classes", "policy_name"]  # fmt: skip
 
 
@@ -38,6 +38,10 @@ class Dim:
     lo: float
     hi: float
     log: bool = True
+    #: The bound is the rule's own limit (``sigma < 1`` of the dynamic rule, the env's threshold
+    #: floor of a held threshold), not a choice of the box: a point may sit on it.
+    lo_hard: bool = False
+    hi_hard: bool = False
 
     def value(self, u):
         """Parameter value(s) at unit coordinate(s) ``u`` in [0, 1]."""
@@ -121,30 +125,57 @@ def policy_name(family: Family, params: np.ndarray) -> str:
 
 
 # The boxes. Thresholds and gains on a log scale; sigma and delta of the dynamic rule, which
-# live in [0, 1), on a linear one. Rates of the paper scenario over [0.5, 10] /s lie well inside.
-_C0 = Dim("c0", 3e-3, 3.0)
-_C1 = Dim("c1", 1e-3, 10.0)
-_ALPHA = Dim("alpha", 0.02, 20.0)
-_SIGMA = Dim("sigma", 1e-3, 3.0)
+# live in [0, 1), on a linear one. A front point on a bound that is not hard means the box cut
+# the search short (:func:`bound_hits`): the paper front of 2026-12-21, with c0 >= 3e-3 and
+# c1 <= 10, sat on c0's bound at every rate from 2.5 to 10 /s and on c1's below 0.55 /s.
+# A gain at its lower bound switches its term off (c1 = 1e-3 adds at most 1e-3 to the
+# threshold, sigma = 1e-3 a thousandth of the disagreement), and a rate alpha at either end
+# makes the decaying term constant over the horizon (alpha 1e-3: 1 % in 10 s) or gone after
+# the first decision (alpha 100: e^-5 at 0.05 s): those bounds are hard. So is c0 = 1e-4, a
+# fiftieth of the smallest error on the paper front: the rules must keep c0 > 0 (no chatter at
+# consensus), and taking the front's points on that bound to c0 = 1e-6 moved their rates and
+# errors by less than 0.5 % (2026-12-22, 48 training episodes). theta = 1e4 is the static
+# rule's limit.
+_C0 = Dim("c0", 1e-4, 3.0, lo_hard=True)
+_C1 = Dim("c1", 1e-3, 100.0, lo_hard=True)
+_ALPHA = Dim("alpha", 1e-3, 100.0, lo_hard=True, hi_hard=True)
+_SIGMA = Dim("sigma", 1e-3, 3.0, lo_hard=True)
+#: A held threshold's level: its lower bound is the env's default floor ``eps_min``.
+_HELD_C0 = Dim("c0", 0.01, 2.0, lo_hard=True)
 FAMILIES: dict[str, Family] = {f.label: f for f in (
     Family("event", "native", (Dim("eps", 0.01, 3.0),)),
     Family("periodic", "native", (Dim("period", 0.08, 3.0),)),
     Family("centralized", "native", (Dim("sigma", 0.05, 50.0),)),
     Family("decaying", "native", (_C0, _C1, _ALPHA)),
-    Family("state", "native", (Dim("eps0", 3e-3, 3.0), _SIGMA)),
+    Family("state", "native", (Dim("eps0", 1e-4, 3.0), _SIGMA)),
     Family("combined", "native", (_C0, _C1, _ALPHA, _SIGMA)),
     Family("dynamic", "native", (
-        Dim("c0", 3e-3, 3.0), Dim("sigma", 0.0, 0.99, log=False), Dim("theta", 1e-2, 1e2),
-        Dim("beta", 1e-2, 1e2), Dim("delta", 0.0, 1.0, log=False), Dim("eta0", 1e-4, 10.0),
+        _C0, Dim("sigma", 0.0, 0.99, log=False, lo_hard=True, hi_hard=True),
+        Dim("theta", 1e-3, 1e4, hi_hard=True), Dim("beta", 1e-2, 1e3),
+        Dim("delta", 0.0, 1.0, log=False, lo_hard=True, hi_hard=True), Dim("eta0", 1e-4, 1e4),
     )),
     # Re-sends an unacknowledged value after a timeout (a channel with acknowledgements).
-    Family("resend", "native", (Dim("eps", 3e-3, 3.0), Dim("timeout", 0.02, 2.0), _SIGMA),
+    Family("resend", "native", (Dim("eps", 1e-4, 3.0), Dim("timeout", 0.02, 2.0), _SIGMA),
            needs_acks=True),
     # Held at decision instants: what threshold mode can express.
-    Family("decaying", "threshold", (Dim("c0", 0.01, 2.0), _C1, _ALPHA)),
-    Family("state", "threshold", (Dim("eps0", 0.01, 2.0), _SIGMA)),
-    Family("combined", "threshold", (Dim("c0", 0.01, 2.0), _C1, _ALPHA, _SIGMA)),
+    Family("decaying", "threshold", (_HELD_C0, _C1, _ALPHA)),
+    Family("state", "threshold", (replace(_HELD_C0, name="eps0"), _SIGMA)),
+    Family("combined", "threshold", (_HELD_C0, _C1, _ALPHA, _SIGMA)),
 )}  # fmt: skip
+
+
+def bound_hits(label: str, params) -> list[str]:
+    """The parameters of one point of space ``label`` (``family@mode``, ``/degree`` allowed;
+    ``params`` (N, k)) that sit on a bound of the box that is not hard: a front point there was
+    stopped by the box, not by the rule, and the box must be widened."""
+    fam = FAMILIES[label.split("/")[0]]
+    params = np.asarray(params, dtype=np.float64)
+    hits = []
+    for j, d in enumerate(fam.dims):
+        u = d.unit(params[..., j])
+        if (not d.lo_hard and np.any(u <= 1e-9)) or (not d.hi_hard and np.any(u >= 1 - 1e-9)):
+            hits.append(d.name)
+    return hits
 
 
 def default_spaces(env_kwargs: dict) -> list[str]:

@@ -25,8 +25,8 @@ import numpy as np
 from navenv import triggers as T
 from navenv.errors import InvalidArgumentError
 
-__all__ = ["FRONT_DIR", "StaleFrontError", "default_front_path", "env_key", "load_front",
-           "regenerate_command"]  # fmt: skip
+__all__ = ["FRONT_DIR", "StaleFrontError", "default_front_path", "env_key", "front_digest",
+           "load_front", "regenerate_command"]  # fmt: skip
 
 FRONT_DIR = Path(__file__).parent / "fronts"
 FORMAT = 1
@@ -36,6 +36,13 @@ _REWARD_KEYS = ("comm_cost", "error_weight", "reward_scope")
 
 class StaleFrontError(InvalidArgumentError):
     """A front file that does not belong to the configuration (or kernel) it is used with."""
+
+
+def front_digest(data: dict) -> str:
+    """A digest of a front file's tuned points (their policy names, which hold the parameters):
+    a file built from a front (the planner's) is valid only beside that front."""
+    names = sorted(e["policy"] for e in data["curves"]["tuned"])
+    return hashlib.sha256("\n".join(names).encode()).hexdigest()[:16]
 
 
 def env_key(env_kwargs: dict) -> dict:

@@ -73,16 +73,21 @@ def episode_figure(learned: str, out: Path, seed: int, env_kwargs=None,
     return path
 
 
-def load_planner(path=PLANNER_FILE, env_kwargs=None) -> dict | None:
+def load_planner(path=PLANNER_FILE, env_kwargs=None, front_path=None) -> dict | None:
     """The planner's front file (``python -m train.planner --write``), or None when absent or
-    made for another front (it is keyed by the front it rolled out)."""
-    from train.front import env_key
+    made for another env or another front (it is keyed by both: its bases and its differences
+    are the front's)."""
+    from train.front import default_front_path, env_key, front_digest
 
+    env_kwargs = env_kwargs or {"scenario": "paper"}
     path = Path(path)
     if not path.exists():
         return None
     data = json.loads(path.read_text())
-    if data.get("key") != env_key(env_kwargs or {"scenario": "paper"}):
+    if data.get("key") != env_key(env_kwargs):
+        return None
+    front = json.loads(Path(front_path or default_front_path(env_kwargs)).read_text())
+    if data.get("front_sha256") != front_digest(front):
         return None
     return data
 

@@ -44,7 +44,7 @@ from navenv.simulator import BatchState, Counters, advance
 from train.evaluate import EVAL_SEED, add_env_arguments, env_kwargs_from_args, evaluate
 from train.families import FAMILIES
 from train.files import atomic_write_text, json_default
-from train.front import default_front_path, env_key, load_front
+from train.front import default_front_path, env_key, front_digest, load_front
 
 __all__ = ["RolloutPlanner", "base_for", "candidates", "lam_for_rate", "main"]
 
@@ -318,6 +318,7 @@ def main(argv=None) -> dict:
     print(format_rows(out))
     print(f"{len(lams)} prices x {args.episodes} episodes in {out['seconds']:.0f} s")
     out["key"] = env_key(env_kwargs)
+    out["front_sha256"] = front_digest(data)
     out["command"] = "python -m train.planner " + " ".join(argv if argv is not None else
                                                            sys.argv[1:])  # fmt: skip
     text = json.dumps(out, indent=1, default=json_default)

@@ -49,6 +49,7 @@ from train.families import (
     FAMILIES,
     BatchEvaluator,
     Space,
+    bound_hits,
     default_spaces,
     degree_classes,
     policy_name,
@@ -72,6 +73,9 @@ __all__ = ["TUNE_SEED", "main", "one_parameter_slices", "tune", "tune_at_rate"]
 #: First training seed of the tuning episodes (evaluation seeds start at 10**6; PPO trains on
 #: seeds from its own small seed up).
 TUNE_SEED = 500_000
+#: The default budget: search rounds per searched parameter. 1.5 until 2026-12-22, when doubling
+#: it still lowered the envelope by up to 6 % at the ends of RATE_RANGE (docs/baselines.md).
+ROUNDS_PER_PARAMETER = 2.25
 #: Episodes on which a candidate's rate is screened before its full evaluation.
 SCREEN_EPISODES = 4
 #: A space's front point is validated when within this factor of the envelope of all points.
@@ -166,10 +170,21 @@ def run_space(job: SpaceJob):
                  "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
+def _warm_init(warm, label: str, space: Space) -> np.ndarray | None:
+    """Unit coordinates of the warm-start points (front file entries) of space ``label``."""
+    rows = [np.asarray(e["params"], dtype=np.float64) for e in warm if e["space"] == label]
+    return space.encode(np.stack(rows)) if rows else None
+
+
+def _stack_init(*parts) -> np.ndarray | None:
+    parts = [p for p in parts if p is not None and len(p)]
+    return np.concatenate(parts) if parts else None
+
+
 def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_SEED,
-         rounds_per_parameter: float = 1.5, degree_rate: float | None = 1.2,
+         rounds_per_parameter: float = ROUNDS_PER_PARAMETER, degree_rate: float | None = 1.2,
          validation_episodes: int = VALIDATION_EPISODES, check_convergence: bool = False,
-         threads: int = 2, progress=_log, mapper=serial_map) -> dict:
+         threads: int = 2, progress=_log, mapper=serial_map, warm_start=()) -> dict:
     """Search every space on the training episodes, then re-evaluate the candidates of the
     front on ``validation_episodes`` more training episodes (the search's numbers are biased
     by its own selection) and build the front from those; returns the points and fronts
@@ -178,7 +193,13 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     ``mapper(fn, jobs) -> results`` runs the independent jobs (the shared-parameter searches,
     then the per-degree-class ones, then the validation per space): :func:`serial_map`, or
     ``train.ray_map.RayMap`` for Ray Tune trials. Every job is seeded, so the result does not
-    depend on the mapper."""
+    depend on the mapper.
+
+    ``warm_start``: entries of a front file's tuned curve (``space``, ``params``). They join
+    their spaces' starting points (the per-degree space of each is searched too), and like the
+    old grids they are always validated, so the new front is nowhere above theirs on the
+    validation episodes: a wider box or another budget cannot lose what an earlier search
+    found."""
     if seed < 0 or seed + episodes + validation_episodes > TRAIN_SEED_LIMIT:
         raise ValueError(f"--seed/--episodes: training seeds must lie in [0, {TRAIN_SEED_LIMIT})")
     spaces = list(spaces or default_spaces(env_kwargs))
@@ -195,7 +216,9 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
         dim = Space(FAMILIES[label], N).dim
         jobs.append(SpaceJob(env_kwargs, seeds, threads, label,
                              1 if dim == 1 else _rounds(dim, rounds_per_parameter), factor,
-                             _space_seed(seed, label), init=_slice_init(label, N),
+                             _space_seed(seed, label),
+                             init=_stack_init(_slice_init(label, N), _warm_init(
+                                 warm_start, label, Space(FAMILIES[label], N))),
                              progress=progress is not None))  # fmt: skip
     results, info = {}, {}
     for job, (res, inf) in zip(jobs, mapper(run_space, jobs), strict=True):
@@ -208,12 +231,18 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
             pts = [p for res, _ in results.values() for p in res.points]
             window = (degree_rate / DEGREE_SPAN, degree_rate * DEGREE_SPAN)
             chosen = _families_at(pts, degree_rate, DEGREE_SPACES)
+            chosen += [lab for lab in dict.fromkeys(e["space"].removesuffix("/degree")
+                                                    for e in warm_start
+                                                    if e["space"].endswith("/degree"))
+                       if lab in results and lab not in chosen]  # fmt: skip
             jobs = []
             for best in chosen:
                 space = Space(FAMILIES[best], N, classes)
                 shared = [p for p in front(results[best][0].points)
                           if window[0] / 1.2 <= p.rate <= window[1] * 1.2]  # fmt: skip
-                init = space.encode(np.stack([p.params for p in shared])) if shared else None
+                init = _stack_init(space.encode(np.stack([p.params for p in shared]))
+                                   if shared else None,
+                                   _warm_init(warm_start, space.label, space))  # fmt: skip
                 jobs.append(SpaceJob(env_kwargs, seeds, threads, best,
                                      _rounds(space.dim, rounds_per_parameter), factor,
                                      _space_seed(seed, space.label), classes=classes.tolist(),
@@ -380,10 +409,22 @@ def heldout(env_kwargs: dict, tuned: dict, *, episodes: int = 200, seed: int = E
         "heldout": {"seed": seed, "episodes": episodes},
         "degree": tuned["degree"], "curves": curves, "families": families,
         "gaps": gaps(tuned["front"]),
+        "bound_hits": front_bound_hits(tuned["front"]),
     }  # fmt: skip
     if "convergence" in tuned:
         data["convergence"] = tuned["convergence"]
     return data
+
+
+def front_bound_hits(points: list[Point]) -> list[dict]:
+    """The front points inside RATE_RANGE that sit on a bound of their box that is not the
+    rule's own (``train.families.bound_hits``): there the search was stopped by the box."""
+    out = []
+    for p in points:
+        hits = bound_hits(p.label, p.params)
+        if hits and RATE_RANGE[0] <= p.rate <= RATE_RANGE[1]:
+            out.append({"space": p.label, "rate": p.rate, "parameters": hits})
+    return out
 
 
 def _metrics(r: dict) -> dict:
@@ -557,13 +598,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--episodes", type=int, default=48, help="training episodes per point (48)")
     t.add_argument("--seed", type=int, default=TUNE_SEED,
                    help=f"first training seed ({TUNE_SEED})")
-    t.add_argument("--rounds-per-parameter", type=float, default=1.5,
-                   help="search rounds per searched parameter (1.5)")
+    t.add_argument("--rounds-per-parameter", type=float, default=ROUNDS_PER_PARAMETER,
+                   help=f"search rounds per searched parameter ({ROUNDS_PER_PARAMETER})")
     t.add_argument("--degree-rate", type=float, default=1.2,
                    help="rate at which the envelope's family is tuned per degree class (1.2)")
     t.add_argument("--check-convergence", action="store_true",
                    help="run every search for twice the rounds and report the lowering")
     t.add_argument("--threads", type=int, default=2, help="integrator threads (2)")
+    t.add_argument("--warm-start", metavar="FRONT",
+                   help="a front file of this configuration whose points join the starting "
+                   "points and are always validated: the new front is nowhere above it")
     c = ap.add_argument_group("Ray (extra ray): every space's search, and its validation, as a "
                               "Ray Tune trial")  # fmt: skip
     c.add_argument("--ray", action="store_true",
@@ -605,11 +649,13 @@ def main(argv=None) -> dict:
                         storage=args.ray_storage, name="tune")  # fmt: skip
     else:
         mapper = None
+    warm = load_front(args.warm_start, env_kwargs)["curves"]["tuned"] if args.warm_start else ()
     try:
         tuned = tune(env_kwargs, spaces=args.spaces, episodes=args.episodes, seed=args.seed,
                      rounds_per_parameter=args.rounds_per_parameter,
                      degree_rate=args.degree_rate, check_convergence=args.check_convergence,
-                     threads=args.threads, mapper=mapper or serial_map)  # fmt: skip
+                     threads=args.threads, mapper=mapper or serial_map,
+                     warm_start=warm)  # fmt: skip
     finally:
         if mapper is not None:
             mapper.close()
@@ -628,6 +674,9 @@ def main(argv=None) -> dict:
               f"[{RATE_RANGE[0]}, {RATE_RANGE[1]}] /s")  # fmt: skip
     if data["gaps"]:
         print(f"\nwarning: front gaps over 10 % in rate: {data['gaps']}")
+    for hit in data["bound_hits"]:
+        print(f"\nwarning: {hit['space']} at {hit['rate']:.3g} /s sits on the bound of "
+              f"{', '.join(hit['parameters'])}: widen its box in train/families.py")  # fmt: skip
     print(f"\n{len(data['curves']['tuned'])} front points; {tuned['points_evaluated']} points "
           f"searched; {data['seconds_total']:.0f} s in all")  # fmt: skip
     text = json.dumps(data, indent=1, default=json_default)
