@@ -73,8 +73,9 @@ __all__ = ["TUNE_SEED", "main", "one_parameter_slices", "tune", "tune_at_rate"]
 #: First training seed of the tuning episodes (evaluation seeds start at 10**6; PPO trains on
 #: seeds from its own small seed up).
 TUNE_SEED = 500_000
-#: The default budget: search rounds per searched parameter. 1.5 until 2026-12-22, when doubling
-#: it still lowered the envelope by up to 6 % at the ends of RATE_RANGE (docs/baselines.md).
+#: The default budget: search rounds per searched parameter (1.5 until 2026-12-22). Started cold
+#: in the wide boxes even this one is not converged at the ends of RATE_RANGE; the shipped front
+#: is warm-started from the previous one (docs/baselines.md, "The shipped front").
 ROUNDS_PER_PARAMETER = 2.25
 #: Episodes on which a candidate's rate is screened before its full evaluation.
 SCREEN_EPISODES = 4
