@@ -69,3 +69,11 @@ def test_the_planner_file_is_refused_beside_another_front(tmp_path):
     assert load_planner(path, front_path=other_path) is None  # another front: its bases differ
     path.write_text(json.dumps(dict(rows, front_sha256=None)))
     assert load_planner(path) is None
+
+
+def test_the_shipped_planner_file_belongs_to_the_shipped_front():
+    # A front rebuilt without rerunning `python -m train.planner --write` would leave the main
+    # job without its planner row, silently: the shipped pair must match.
+    from train.main import PLANNER_FILE, load_planner
+
+    assert PLANNER_FILE.exists() and load_planner() is not None

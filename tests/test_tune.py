@@ -196,16 +196,18 @@ def test_a_point_on_a_soft_bound_is_reported_and_a_hard_bound_is_not():
                                          "parameters": ["c0"]}]  # fmt: skip
 
 
-def test_no_shipped_front_point_is_stopped_by_its_box():
-    # The paper front of 2026-12-21 sat on c0's floor at every rate over 2.5-10 /s: its box
-    # made the bar weaker than the rules are. Below 0.75 /s three dynamic points still sit on
-    # the top of eta0's or beta's box (docs/baselines.md, "The shipped front"): open.
-    data = F.load_front(F.default_front_path({"scenario": "paper"}), {"scenario": "paper"})
+@pytest.mark.parametrize("env_kwargs", [{"scenario": "paper"}, {
+    "scenario": "paper", "channel": "delay:0.05+bernoulli:0.3+acks"}])  # fmt: skip
+def test_no_shipped_front_point_is_stopped_by_its_box(env_kwargs):
+    # The paper front of 2026-12-21 sat on c0's floor at every rate over 2.5-10 /s, and the one
+    # of the next day on the dynamic rule's eta0 and beta at 0.65-0.72 /s: each time its box
+    # made the bar weaker than the rules are.
+    data = F.load_front(F.default_front_path(env_kwargs), env_kwargs)
     inside = [e for e in data["curves"]["tuned"] if 0.5 <= e["train"]["rate"] <= 10.0]
     recorded = [(h["space"], h["rate"], h["parameters"]) for h in data["bound_hits"]]
     assert recorded == [(e["space"], e["train"]["rate"], bound_hits(e["space"], e["params"]))
                         for e in inside if bound_hits(e["space"], e["params"])]
-    assert [h for h in recorded if h[1] >= 0.75] == []
+    assert recorded == []
 
 
 def trigger_code_digest() -> str:

@@ -135,7 +135,10 @@ def policy_name(family: Family, params: np.ndarray) -> str:
 # fiftieth of the smallest error on the paper front: the rules must keep c0 > 0 (no chatter at
 # consensus), and taking the front's points on that bound to c0 = 1e-6 moved their rates and
 # errors by less than 0.5 % (2026-12-22, 48 training episodes). theta = 1e4 is the static
-# rule's limit.
+# rule's limit. eta0 = 1e-4 is eta starting at rest (eta0 = 0 is admissible with c0 > 0): the
+# lossy-channel front's point on it moved by 1e-7 in error, not at all in rate, at eta0 = 0.
+# The dynamic rule's beta >= 1e-4 and eta0 <= 1e6 were 0.01 and 1e4 until 2026-12-22, when
+# three paper front points at 0.65-0.72 /s sat on them.
 _C0 = Dim("c0", 1e-4, 3.0, lo_hard=True)
 _C1 = Dim("c1", 1e-3, 100.0, lo_hard=True)
 _ALPHA = Dim("alpha", 1e-3, 100.0, lo_hard=True, hi_hard=True)
@@ -151,8 +154,9 @@ FAMILIES: dict[str, Family] = {f.label: f for f in (
     Family("combined", "native", (_C0, _C1, _ALPHA, _SIGMA)),
     Family("dynamic", "native", (
         _C0, Dim("sigma", 0.0, 0.99, log=False, lo_hard=True, hi_hard=True),
-        Dim("theta", 1e-3, 1e4, hi_hard=True), Dim("beta", 1e-2, 1e3),
-        Dim("delta", 0.0, 1.0, log=False, lo_hard=True, hi_hard=True), Dim("eta0", 1e-4, 1e4),
+        Dim("theta", 1e-3, 1e4, hi_hard=True), Dim("beta", 1e-4, 1e3),
+        Dim("delta", 0.0, 1.0, log=False, lo_hard=True, hi_hard=True),
+        Dim("eta0", 1e-4, 1e6, lo_hard=True),
     )),
     # Re-sends an unacknowledged value after a timeout (a channel with acknowledgements).
     Family("resend", "native", (Dim("eps", 1e-4, 3.0), Dim("timeout", 0.02, 2.0), _SIGMA),
