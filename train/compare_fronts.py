@@ -1,0 +1,77 @@
+"""``python -m train.compare_fronts OLD NEW``: how far one front's envelope lies below another's.
+
+A rebuilt front is judged against the one it replaces: how much it lowered the bar, and where.
+The doubling test of ``train.tune --check-convergence`` measures one run's tail; two runs (a
+restart, another box, another warm start) on the same validation episodes measure its spread,
+which near 0.6 /s was larger (docs/baselines.md, "The shipped front").
+
+Both envelopes are the lower convex hulls of the files' tuned curves (``train.search.interpolate``),
+compared at 64 log-spaced rates over ``RATE_RANGE``, on the validation numbers (``--numbers train``,
+the same training episodes for files of the same ``--seed``) or the held-out ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from train.search import RATE_RANGE, Point
+from train.tune import TABLE_RATES, convergence
+
+__all__ = ["envelope_points", "main", "relative_change"]
+
+
+def envelope_points(data: dict, numbers: str = "train") -> list[Point]:
+    """The tuned curve of a front file as points (rate, error) on ``numbers`` (train|heldout)."""
+    pts = []
+    for e in data["curves"]["tuned"]:
+        if numbers == "train":
+            rate, err = e["train"]["rate"], e["train"]["error"]
+        else:
+            rate, err = e["heldout"]["broadcast_rate"], e["heldout"]["nav_ideal_error_mean"]
+        pts.append(Point(e["space"], None, None, rate, err, 0.0))
+    return sorted(pts, key=lambda p: p.rate)
+
+
+def relative_change(old: dict, new: dict, numbers: str = "train") -> list[dict]:
+    """``new``'s envelope relative to ``old``'s (negative: lower), at 64 rates over RATE_RANGE."""
+    table = convergence(envelope_points(old, numbers), envelope_points(new, numbers))["table"]
+    return [{"rate": r["rate"], "old": r["half"], "new": r["full"], "change": 0.0 - r["lowering"]}
+            for r in table]  # fmt: skip
+
+
+def _format(rows: list[dict]) -> str:
+    change = np.array([r["change"] for r in rows])
+    rates = np.array([r["rate"] for r in rows])
+    k, m = int(np.nanargmin(change)), int(np.nanargmax(change))
+    lines = [f"lowest  {100 * change[k]:+.2f} % at {rates[k]:.3g} /s",
+             f"highest {100 * change[m]:+.2f} % at {rates[m]:.3g} /s"]  # fmt: skip
+    for r in TABLE_RATES:
+        j = int(np.argmin(np.abs(np.log(rates / r))))
+        lines.append(f"  {rates[j]:7.3g} /s  {rows[j]['old']:.4g} -> {rows[j]['new']:.4g}"
+                     f"  ({100 * change[j]:+.2f} %)")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv=None) -> list[dict]:
+    """The command line: prints the comparison, returns its 64 rows."""
+    ap = argparse.ArgumentParser(prog="python -m train.compare_fronts", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("old", help="the front file compared against")
+    ap.add_argument("new", help="the front file compared")
+    ap.add_argument("--numbers", choices=("train", "heldout"), default="train",
+                    help="validation (train, default) or held-out numbers")
+    args = ap.parse_args(argv)
+    with open(args.old) as fa, open(args.new) as fb:
+        old, new = json.load(fa), json.load(fb)
+    rows = relative_change(old, new, args.numbers)
+    print(f"{args.new} against {args.old} ({args.numbers} numbers, "
+          f"{RATE_RANGE[0]}-{RATE_RANGE[1]} /s):")
+    print(_format(rows))
+    return rows
+
+
+if __name__ == "__main__":
+    main()
