@@ -2,9 +2,12 @@
 
 For each space (``--spaces``), on the training episodes of ``train.tune``:
 
-``project``  :func:`train.search.search` exactly as :func:`train.tune.tune` runs it (its rounds,
-             starting points, screen and seed); its number of fully evaluated points is the
-             budget E
+``project``  :func:`train.search.search` as :func:`train.tune.tune` runs it (its starting
+             points, screen and seed; 1.5 rounds per parameter; every child on all the
+             episodes); its number of fully evaluated points is the budget E
+``race``     the same search with its children raced (``train.search.Race``: the first
+             ``train.tune.RACE_EPISODES`` episodes, the rest only near the envelope), as
+             ``train.tune`` runs it by default: what the race saves in time and loses in front
 ``nsga2``    Optuna's NSGA-II, ``tpe`` Optuna's multi-objective TPE (``--samplers``): minimise
              (log rate, error) over the same unit box (decoded by ``Space.decode``), with the
              rate held to the span the project's rate bins cover as a constraint (outside it a
@@ -40,8 +43,18 @@ import numpy as np
 from train.evaluate import TRAIN_SEED_LIMIT, add_env_arguments, env_kwargs_from_args
 from train.families import FAMILIES, BatchEvaluator, Space
 from train.files import atomic_write_text, json_default
-from train.search import BIN_RATIO, RATE_RANGE, SCREEN_RANGE, Point, front, interpolate, search
+from train.search import (
+    BIN_RATIO,
+    RATE_RANGE,
+    SCREEN_RANGE,
+    Point,
+    Race,
+    front,
+    interpolate,
+    search,
+)
 from train.tune import (
+    RACE_EPISODES,
     SCREEN_EPISODES,
     TABLE_RATES,
     TUNE_SEED,
@@ -50,11 +63,12 @@ from train.tune import (
     _slice_init,
     _space_seed,
     _validate,
+    prescreen_evaluators,
 )
 
 __all__ = ["SAMPLERS", "compare", "main"]
 
-SAMPLERS = ("nsga2", "tpe")
+SAMPLERS = ("race", "nsga2", "tpe")
 #: The rates the Optuna samplers are held to: those of the project's rate bins, which reach a
 #: little beyond RATE_RANGE so that its ends are interpolated.
 SPAN = (RATE_RANGE[0] / BIN_RATIO**2, RATE_RANGE[1] * BIN_RATIO**2)
@@ -79,11 +93,25 @@ def initial_points(space: Space, label: str, seed: int) -> np.ndarray:
     return np.stack([p.u for p in res.points])
 
 
-def run_project(space, fam, ev, scr, seed: int) -> list[Point]:
+def run_project(space, fam, ev, scr, seed: int, *, race: bool = False) -> tuple[list, int, int]:
+    """The search's points, how many candidates it screened, and how many it raced out."""
     R = 1 if space.dim == 1 else _rounds(space.dim, 1.5)  # as train.tune.tune
+    heat = None
+    k = min(RACE_EPISODES, len(ev.seeds) // 3)  # as tune, or a third of short runs' episodes
+    if race and k:
+        head, tail = (BatchEvaluator(ev.env_kwargs, s, threads=ev.threads)
+                      for s in (ev.seeds[:k], ev.seeds[k:]))  # fmt: skip
+        heat = Race(lambda p: head(fam, p), lambda p: tail(fam, p), k)
+    rates = _screen(scr, fam, prescreen_evaluators(scr))
+    proposed = []
+
+    def screen(params):
+        proposed.append(len(params))
+        return rates(params)
+
     res = search(space, lambda p: ev(fam, p), rounds=R, seed=_space_seed(seed, space.label),
-                 init=_slice_init(space.label, space.N), screen=_screen(scr, fam))  # fmt: skip
-    return res.points
+                 init=_slice_init(space.label, space.N), race=heat, screen=screen)  # fmt: skip
+    return res.points, sum(proposed), res.raced_out
 
 
 def run_optuna(sampler_name: str, space, fam, ev, scr, *, budget: int, init: np.ndarray,
@@ -165,14 +193,19 @@ def compare(env_kwargs: dict, *, spaces=("decaying@native", "combined@native"),
         runs: dict[str, dict] = {}
         for name in ("project", *samplers):
             n0, s0, t0 = ev.points_evaluated, scr.points_evaluated, time.perf_counter()
-            if name == "project":
-                pts, in_optuna = run_project(space, fam, ev, scr, seed), None
+            raced_out = None
+            if name in ("project", "race"):
+                pts, proposed, raced_out = run_project(space, fam, ev, scr, seed,
+                                                       race=name == "race")  # fmt: skip
+                in_optuna = None
             else:
                 pts, in_optuna = run_optuna(name, space, fam, ev, scr, budget=runs["project"]
                                             ["points"], init=initial_points(space, label, seed),
                                             seed=seed, batch=batch)  # fmt: skip
-            runs[name] = {"points": ev.points_evaluated - n0,
-                          "screened_out": scr.points_evaluated - s0 - (ev.points_evaluated - n0),
+            full = ev.points_evaluated - n0 if raced_out is None else len(pts)
+            screened = (scr.points_evaluated - s0 if raced_out is None
+                        else proposed - raced_out) - full  # fmt: skip
+            runs[name] = {"points": full, "screened_out": screened, "raced_out": raced_out,
                           "seconds": time.perf_counter() - t0, "optuna_seconds": in_optuna,
                           "all": pts}  # fmt: skip
             if progress is not None:

@@ -40,6 +40,70 @@ def test_same_seed_and_budget_give_the_same_front(tiny_tune):
     assert _key(other["front"]) != _key(tiny_tune["front"])
 
 
+def test_worker_processes_give_the_serial_front(tiny_tune):
+    from train.process_map import ProcessMap
+
+    with ProcessMap(2, cost=TU.job_cost) as mapper:
+        pooled = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=0.7,
+                         degree_rate=None, validation_episodes=4, threads=1, progress=None,
+                         mapper=mapper)  # fmt: skip
+        assert mapper.calls == 2 and mapper._pool is not None  # the searches, the validation
+    assert _key(pooled["front"]) == _key(tiny_tune["front"])
+    assert _key(pooled["points"]) == _key(tiny_tune["points"])
+
+
+def _race_job(k: int, slack: float):
+    return TU.SpaceJob(FAST, list(range(TU.TUNE_SEED, TU.TUNE_SEED + 8)), 1, "decaying@native",
+                       3, 1, 7, progress=False, race_episodes=k, race_slack=slack)
+
+
+def test_a_child_that_finishes_the_race_has_the_full_evaluation_numbers():
+    plain, info = TU.run_space(_race_job(0, 0.15))
+    loose, _ = TU.run_space(_race_job(3, math.inf))  # nobody is dropped: the same search
+    assert _key(loose.points) == _key(plain.points) and loose.raced_out == 0
+    assert info["raced_out"] == 0 and info["points"] == len(plain.points)
+    strict, sinfo = TU.run_space(_race_job(3, 0.0))  # only children on the polyline go on
+    assert strict.raced_out > 0 and sinfo["raced_out"] == strict.raced_out
+    first = [p for p in plain.points if p.round <= 0]
+    assert _key([p for p in strict.points if p.round <= 0]) == _key(first)
+    ev = BatchEvaluator(FAST, range(TU.TUNE_SEED, TU.TUNE_SEED + 8))
+    later = [p for p in strict.points if p.round > 0]
+    m = ev(FAMILIES["decaying@native"], np.stack([p.params for p in later]))
+    assert [p.error for p in later] == m["nav_ideal_error_mean"].mean(axis=1).tolist()
+    assert [p.head_error for p in later] == m["nav_ideal_error_mean"][:, :3].mean(1).tolist()
+
+
+def test_the_prescreen_drops_only_what_the_screen_drops():
+    # An ordinary dynamic point, two chattering ones (threshold near 0: thousands of broadcasts
+    # a second) and one between; the stretches' counts bound the screen's rate from below.
+    fam = FAMILIES["dynamic@native"]
+    scr = BatchEvaluator(FAST, range(TU.TUNE_SEED, TU.TUNE_SEED + TU.SCREEN_EPISODES))
+    pre = TU.prescreen_evaluators(scr)
+    assert [e.cfg.max_cycles for e in pre] == list(TU.PRESCREEN_CYCLES)
+    rows = [[0.01, 0.3, 10, 1, 0.5, 1], [1e-4, 0.0, 1e4, 1e-4, 0.0, 1e-4],
+            [1e-4, 0.0, 1e-3, 1e3, 0.0, 1e6], [0.003, 0.0, 1e4, 1e-4, 0.0, 1e-4]]
+    params = np.stack([np.tile(np.array(r, dtype=np.float64), (scr.N, 1)) for r in rows])
+    full = scr(fam, params)["broadcast_rate"].mean(axis=1)
+    for ev in pre:
+        floor = ev(fam, params)["broadcast_rate"].mean(axis=1) * ev.cfg.horizon / scr.cfg.horizon
+        assert np.all(floor <= full)
+    got = TU._screen(scr, fam, pre)(params)
+    out = full > TU.SCREEN_RANGE[1]
+    assert out[1] and out[2] and not out[0]
+    assert np.all(np.isinf(got[out])) and got[~out].tolist() == full[~out].tolist()
+
+
+def test_a_negative_race_is_refused():
+    with pytest.raises(ValueError, match="--race-episodes"):
+        TU.tune(FAST, spaces=SPACES, episodes=4, race_episodes=-1, progress=None)
+
+
+def test_the_longest_search_starts_first():
+    shared = TU.SpaceJob(FAST, [0], 1, "dynamic@native", 14, 1, 0)
+    degree = TU.SpaceJob(FAST, [0], 1, "combined@native", 18, 1, 0, window=(0.8, 1.8))
+    assert TU.job_cost(shared) > TU.job_cost(degree) > TU.job_cost((FAST, [None] * 3, [0], 1))
+
+
 def test_a_warm_started_front_is_nowhere_above_its_start(tiny_tune):
     # A front of three times the budget; the tiny one alone lies above it somewhere.
     start = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=2.0,

@@ -30,7 +30,11 @@ def test_same_budget_finite_envelopes_and_json(tmp_path):
     assert set(sp["methods"]) == {"project", *TS.SAMPLERS}
     assert set(sp["relative"]) == set(TS.SAMPLERS)
     points = {name: r["points"] for name, r in sp["methods"].items()}
+    raced = points.pop("race")
     assert len(set(points.values())) == 1 and points["project"] > 0, points
+    # The race (on the first episode of four here) evaluates fewer children to the end.
+    assert sp["methods"]["race"]["raced_out"] > 0
+    assert raced == points["project"] - sp["methods"]["race"]["raced_out"]
     for r in sp["methods"].values():
         assert {"seconds", "screened_out", "envelope", "front", "rates_covered"} <= set(r)
         assert set(r["envelope"]) == {str(x) for x in on_disk["table_rates"]}
@@ -50,7 +54,8 @@ def test_optuna_starts_from_the_project_start_and_stops_at_the_budget():
     scr = BatchEvaluator(env, list(seeds)[-SCREEN_EPISODES:])
     fam = FAMILIES["event@native"]
     space = Space(fam, ev.N)
-    project = TS.run_project(space, fam, ev, scr, TUNE_SEED)
+    project, proposed, raced_out = TS.run_project(space, fam, ev, scr, TUNE_SEED)
+    assert raced_out == 0 and proposed >= len(project)
     start = np.stack([p.u for p in project if p.round <= 0])  # screened like Optuna's
     init = TS.initial_points(space, fam.label, TUNE_SEED)
     assert len(init) >= len(start) and {p.round for p in project} >= {INIT_ROUND, 0}

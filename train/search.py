@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BIN_RATIO", "RATE_RANGE", "Point", "RateBins", "front", "interpolate", "search",
-           "thin"]
+__all__ = ["BIN_RATIO", "RATE_RANGE", "Point", "Race", "RateBins", "front", "interpolate",
+           "search", "thin"]
 
 #: Rates the front must cover densely (broadcasts per agent per second).
 RATE_RANGE = (0.5, 10.0)
@@ -51,6 +51,9 @@ class Point:
     error: float
     ret: float
     round: int = 0
+    #: Rate and error on the race's first episodes (:class:`Race`; NaN without one).
+    head_rate: float = math.nan
+    head_error: float = math.nan
 
     def to_json(self) -> dict:
         """The point as a JSON-ready dict (its space label, params, metrics and round)."""
@@ -89,17 +92,34 @@ class RateBins:
         return [(j, p) for j, p in enumerate(self.best) if p is not None]
 
 
+@dataclass(frozen=True)
+class Race:
+    """A round's children evaluated on the first episodes first, and on the others only when
+    near the envelope: ``head(params)`` and ``tail(params)`` return :func:`search`'s metrics on
+    the first K and on the remaining episodes of ``evaluate``'s (in that order), so a child
+    that survives gets ``evaluate``'s numbers bit for bit. A child whose error on the first
+    episodes is more than ``slack`` above the envelope of every point's numbers on them, at its
+    rate there, is dropped (on the same episodes, so paired: ``benchmarks/tuning_race.py``
+    measures what that loses)."""
+
+    head: Callable[[np.ndarray], dict]
+    tail: Callable[[np.ndarray], dict]
+    episodes: int  # K, the head's
+    slack: float = 0.15
+
+
 @dataclass
 class SearchResult:
     points: list[Point]
     snapshots: dict[int, list[Point]] = field(default_factory=dict)  # round -> bin-best points
     rounds: int = 0
+    raced_out: int = 0  # children dropped after the race's first episodes
 
 
 def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: int = 0,
            init: np.ndarray | None = None, n_sobol: int | None = None, snapshot_at=(),
            screen: Callable[[np.ndarray], np.ndarray] | None = None,
-           window: tuple[float, float] = RATE_RANGE,
+           window: tuple[float, float] = RATE_RANGE, race: Race | None = None,
            progress: Callable[[str], None] | None = None) -> SearchResult:
     """Search ``space`` (a :class:`train.families.Space`) for ``rounds`` rounds.
 
@@ -107,7 +127,8 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
     "return_mean": (P, K)}``; ``init`` (M, dim) unit coordinates evaluated first with the
     Sobol sample. ``screen(params) -> rates (P,)`` on a few episodes, when given, drops points
     outside ``SCREEN_RANGE`` before the full evaluation. Only the bins that meet ``window`` get
-    children and are steered into. Deterministic for a given seed."""
+    children and are steered into. ``race`` (:class:`Race`) evaluates the rounds' children on
+    fewer episodes first. Deterministic for a given seed."""
     from scipy.stats import qmc
 
     rng = np.random.default_rng(seed)
@@ -127,13 +148,28 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
             us, params = us[keep], params[keep]
             if not len(us):
                 return
-        m = evaluate(params)
+        if race is None or r <= 0:
+            m = evaluate(params)
+            head = None if race is None else race.episodes
+        else:
+            m = race.head(params)
+            keep = _near_envelope(points, m, race.slack)
+            result.raced_out += int((~keep).sum())
+            us, params, m = us[keep], params[keep], {k: v[keep] for k, v in m.items()}
+            if not len(us):
+                return
+            rest = race.tail(params)
+            head = race.episodes
+            m = {k: np.concatenate([v, rest[k]], axis=1) for k, v in m.items()}
         rate = m["broadcast_rate"].mean(axis=1)
         err = m["nav_ideal_error_mean"].mean(axis=1)
         ret = m["return_mean"].mean(axis=1)
         for k in range(us.shape[0]):
             p = Point(space.label, us[k].copy(), params[k], float(rate[k]), float(err[k]),
                       float(ret[k]), r)  # fmt: skip
+            if head is not None:
+                p.head_rate = float(m["broadcast_rate"][k, :head].mean())
+                p.head_error = float(m["nav_ideal_error_mean"][k, :head].mean())
             points.append(p)
             bins.add(p)
 
@@ -174,6 +210,30 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
                      f"{len(bins.occupied())} rate bins filled")  # fmt: skip
     result.snapshots[result.rounds] = [p for _, p in bins.occupied()]
     return result
+
+
+def _near_envelope(points: list[Point], m: dict, slack: float) -> np.ndarray:
+    """Which of the batch (metrics ``m`` on the race's first episodes) lie within ``slack`` of
+    the polyline, in log-rate, through the non-dominated points' numbers on those episodes
+    (not their convex hull, which lies lower: a child that lifts a non-convex stretch of the
+    bins is kept). Outside the points' rates everything is kept."""
+    rate = m["broadcast_rate"].mean(axis=1)
+    err = m["nav_ideal_error_mean"].mean(axis=1)
+    ref = sorted((p.head_rate, p.head_error) for p in points
+                 if p.head_rate > 0 and np.isfinite(p.head_error))  # fmt: skip
+    xs, ys = [], []
+    for r, e in ref:
+        if not ys or e < ys[-1]:
+            xs.append(math.log(r))
+            ys.append(e)
+    keep = np.ones(len(rate), dtype=bool)
+    if len(xs) < 2:
+        return keep
+    x = np.log(np.maximum(rate, 1e-300))
+    inside = (x >= xs[0]) & (x <= xs[-1]) & np.isfinite(err)
+    line = np.interp(x, xs, ys)
+    keep[inside] = err[inside] <= (1.0 + slack) * line[inside]
+    return keep
 
 
 def _rate_slope(points: list[Point], scale_dims: list[int]) -> float:

@@ -14,7 +14,9 @@ The front (the non-dominated points across families, with the gaps of more than 
 over [0.5, 10] /s filled) is then evaluated once on held-out episodes (``--heldout-episodes``
 from ``EVAL_SEED``), and written with its parameters (``--write-front``, ``--json``), a table and
 the Pareto plot (``--plot``). ``--check-convergence`` runs every search for twice the rounds and
-reports how much the doubled budget lowers the envelope at each rate over [0.5, 10] /s.
+reports how much the doubled budget lowers the envelope at each rate over [0.5, 10] /s. The
+searches, then the validations, run side by side in ``--workers`` processes
+(``train.process_map``; ``--ray`` runs them as Ray Tune trials), with the same result.
 
 ``--target-rate R``: the best analytic error subject to a rate within 2 % of R, searched on the
 training episodes from the front file's points, then evaluated on the held-out episodes (paired
@@ -56,10 +58,13 @@ from train.families import (
 )
 from train.files import atomic_write, atomic_write_text, json_default
 from train.front import FORMAT, default_front_path, env_key, load_front
+from train.process_map import ProcessMap, default_workers
 from train.search import (
     INIT_ROUND,
     RATE_RANGE,
+    SCREEN_RANGE,
     Point,
+    Race,
     RateBins,
     front,
     gaps,
@@ -79,6 +84,15 @@ TUNE_SEED = 500_000
 ROUNDS_PER_PARAMETER = 2.25
 #: Episodes on which a candidate's rate is screened before its full evaluation.
 SCREEN_EPISODES = 4
+#: Decision periods a candidate runs first, on the screening episodes, one stretch after the
+#: other: broadcasts only add up, so one whose count over a stretch already puts its screening
+#: rate above ``SCREEN_RANGE`` is out, exactly as the whole screen would have it, without
+#: running the rest. A chattering rule (a threshold near 0) broadcasts 10,000-20,000 times a
+#: second at first and costs 35-120 ordinary points over the horizon.
+PRESCREEN_CYCLES = (1, 10)
+#: Episodes (of ``--episodes``) on which a round's children race before the rest
+#: (``train.search.Race``).
+RACE_EPISODES = 16
 #: A space's front point is validated when within this factor of the envelope of all points.
 CANDIDATE_SLACK = 1.03
 #: Training episodes (after the search's) on which the front's candidates are re-evaluated.
@@ -152,6 +166,18 @@ class SpaceJob:
     n_sobol: int | None = None
     window: tuple[float, float] = RATE_RANGE
     progress: bool = True  # log each round on stderr
+    race_episodes: int = 0  # > 0: children raced on that many episodes first (search.Race)
+    race_slack: float = 0.15
+
+
+def job_cost(job) -> float:
+    """A job's relative length, for the order the workers start them in: a search's rounds
+    times the log-width of its rate window (children per round follow the bins filled), a
+    validation's points times episodes."""
+    if isinstance(job, SpaceJob):
+        return job.rounds * job.factor * math.log(job.window[1] / job.window[0])
+    _, group, seeds, _ = job
+    return float(len(group) * len(seeds))
 
 
 def run_space(job: SpaceJob):
@@ -160,15 +186,22 @@ def run_space(job: SpaceJob):
     fam = FAMILIES[job.label]
     ev = BatchEvaluator(job.env_kwargs, job.seeds, threads=job.threads)
     scr = BatchEvaluator(job.env_kwargs, job.seeds[-SCREEN_EPISODES:], threads=job.threads)
+    pre = prescreen_evaluators(scr)
+    race = None
+    k = job.race_episodes
+    if k and 0 < k < len(job.seeds):
+        head = BatchEvaluator(job.env_kwargs, job.seeds[:k], threads=job.threads)
+        tail = BatchEvaluator(job.env_kwargs, job.seeds[k:], threads=job.threads)
+        race = Race(lambda p: head(fam, p), lambda p: tail(fam, p), k, job.race_slack)
     classes = None if job.classes is None else np.asarray(job.classes, dtype=np.int64)
     space = Space(fam, ev.N, classes)
     t0 = time.perf_counter()
     res = search(space, lambda p: ev(fam, p), rounds=job.rounds * job.factor, seed=job.seed,
                  init=job.init, n_sobol=job.n_sobol, snapshot_at={job.rounds},
-                 screen=_screen(scr, fam), window=job.window,
+                 screen=_screen(scr, fam, pre), window=job.window, race=race,
                  progress=_log if job.progress else None)  # fmt: skip
-    return res, {"rounds": job.rounds * job.factor, "points": ev.points_evaluated,
-                 "seconds": time.perf_counter() - t0}  # fmt: skip
+    return res, {"rounds": job.rounds * job.factor, "points": len(res.points),
+                 "raced_out": res.raced_out, "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
 def _warm_init(warm, label: str, space: Space) -> np.ndarray | None:
@@ -185,7 +218,8 @@ def _stack_init(*parts) -> np.ndarray | None:
 def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_SEED,
          rounds_per_parameter: float = ROUNDS_PER_PARAMETER, degree_rate: float | None = 1.2,
          validation_episodes: int = VALIDATION_EPISODES, check_convergence: bool = False,
-         threads: int = 2, progress=_log, mapper=serial_map, warm_start=()) -> dict:
+         threads: int = 2, progress=_log, mapper=serial_map, warm_start=(),
+         race_episodes: int = RACE_EPISODES) -> dict:
     """Search every space on the training episodes, then re-evaluate the candidates of the
     front on ``validation_episodes`` more training episodes (the search's numbers are biased
     by its own selection) and build the front from those; returns the points and fronts
@@ -200,7 +234,14 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     their spaces' starting points (the per-degree space of each is searched too), and like the
     old grids they are always validated, so the new front is nowhere above theirs on the
     validation episodes: a wider box or another budget cannot lose what an earlier search
-    found."""
+    found.
+
+    ``race_episodes``: each round's children are evaluated on that many of the ``episodes``
+    first, and on the rest only when near the envelope (``train.search.Race``); 0 evaluates
+    every child on all of them."""
+    if race_episodes < 0:
+        raise ValueError(f"--race-episodes: {race_episodes} must be >= 0 (0, or --episodes or "
+                         "more, evaluates every child on all the episodes)")  # fmt: skip
     if seed < 0 or seed + episodes + validation_episodes > TRAIN_SEED_LIMIT:
         raise ValueError(f"--seed/--episodes: training seeds must lie in [0, {TRAIN_SEED_LIMIT})")
     spaces = list(spaces or default_spaces(env_kwargs))
@@ -220,7 +261,8 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
                              _space_seed(seed, label),
                              init=_stack_init(_slice_init(label, N), _warm_init(
                                  warm_start, label, Space(FAMILIES[label], N))),
-                             progress=progress is not None))  # fmt: skip
+                             progress=progress is not None,
+                             race_episodes=race_episodes))  # fmt: skip
     results, info = {}, {}
     for job, (res, inf) in zip(jobs, mapper(run_space, jobs), strict=True):
         results[job.label] = (res, job.rounds)
@@ -248,7 +290,8 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
                                      _rounds(space.dim, rounds_per_parameter), factor,
                                      _space_seed(seed, space.label), classes=classes.tolist(),
                                      init=init, n_sobol=0, window=window,
-                                     progress=progress is not None))  # fmt: skip
+                                     progress=progress is not None,
+                                     race_episodes=race_episodes))  # fmt: skip
             for job, (res, inf) in zip(jobs, mapper(run_space, jobs), strict=True):
                 results[f"{job.label}/degree"] = (res, job.rounds)
                 info[f"{job.label}/degree"] = inf
@@ -337,8 +380,32 @@ def _validate_group(job) -> list[Point]:
                   p.round) for k, p in enumerate(group)]  # fmt: skip
 
 
-def _screen(scr: BatchEvaluator, fam):
-    return lambda p: scr(fam, p)["broadcast_rate"].mean(axis=1)
+def prescreen_evaluators(scr: BatchEvaluator) -> list[BatchEvaluator]:
+    """The screen's episodes cut to their first :data:`PRESCREEN_CYCLES` decision periods
+    (the stretches shorter than the horizon)."""
+    kw = {k: v for k, v in scr.env_kwargs.items() if k != "horizon"}
+    return [BatchEvaluator({**kw, "max_cycles": c}, scr.seeds, threads=scr.threads)
+            for c in PRESCREEN_CYCLES if c < scr.cfg.max_cycles]  # fmt: skip
+
+
+def _screen(scr: BatchEvaluator, fam, pre=()):
+    """``params -> rates (P,)`` on the screening episodes; inf for the points that a stretch of
+    ``pre`` (:func:`prescreen_evaluators`) already puts above ``SCREEN_RANGE``."""
+
+    def rates(params):
+        out = np.full(len(params), np.inf)
+        go = np.arange(len(params))
+        for ev in pre:
+            # The count over the stretch, over the whole horizon: a lower bound of the rate.
+            floor = ev(fam, params[go])["broadcast_rate"].mean(axis=1) * (
+                ev.cfg.horizon / scr.cfg.horizon)
+            go = go[~(floor > SCREEN_RANGE[1])]
+            if not len(go):
+                return out
+        out[go] = scr(fam, params[go])["broadcast_rate"].mean(axis=1)
+        return out
+
+    return rates
 
 
 def _until(res, R: int) -> list[Point]:
@@ -603,9 +670,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"search rounds per searched parameter ({ROUNDS_PER_PARAMETER})")
     t.add_argument("--degree-rate", type=float, default=1.2,
                    help="rate at which the envelope's family is tuned per degree class (1.2)")
+    t.add_argument("--race-episodes", type=int, default=RACE_EPISODES,
+                   help="episodes a search's children are evaluated on before the rest, which "
+                   f"only those near the envelope get (0: all of them; {RACE_EPISODES})")
     t.add_argument("--check-convergence", action="store_true",
                    help="run every search for twice the rounds and report the lowering")
-    t.add_argument("--threads", type=int, default=2, help="integrator threads (2)")
+    t.add_argument("--threads", type=int, default=2,
+                   help="integrator threads of the held-out evaluation, and of each job when "
+                   "--workers is 1 (2)")
+    t.add_argument("--workers", type=int, default=None,
+                   help="processes the searches and validations run in side by side, one "
+                   f"integrator thread each (default: this machine's CPUs, {default_workers()})")
     t.add_argument("--warm-start", metavar="FRONT",
                    help="a front file of this configuration whose points join the starting "
                    "points and are always validated: the new front is nowhere above it")
@@ -648,18 +723,19 @@ def main(argv=None) -> dict:
 
         mapper = RayMap(address=args.address, cpus_per_job=args.cpus_per_trial or args.threads,
                         storage=args.ray_storage, name="tune")  # fmt: skip
+        job_threads = args.threads
     else:
-        mapper = None
+        mapper = ProcessMap(args.workers, cost=job_cost)
+        job_threads = args.threads if mapper.workers == 1 else 1
     warm = load_front(args.warm_start, env_kwargs)["curves"]["tuned"] if args.warm_start else ()
     try:
         tuned = tune(env_kwargs, spaces=args.spaces, episodes=args.episodes, seed=args.seed,
                      rounds_per_parameter=args.rounds_per_parameter,
                      degree_rate=args.degree_rate, check_convergence=args.check_convergence,
-                     threads=args.threads, mapper=mapper or serial_map,
-                     warm_start=warm)  # fmt: skip
+                     threads=job_threads, mapper=mapper, warm_start=warm,
+                     race_episodes=args.race_episodes)  # fmt: skip
     finally:
-        if mapper is not None:
-            mapper.close()
+        mapper.close()
     _log(f"tuning: {tuned['points_evaluated']} points x {args.episodes} episodes in "
          f"{tuned['seconds']:.0f} s; evaluating the front on {args.heldout_episodes} held-out "
          "episodes")  # fmt: skip
