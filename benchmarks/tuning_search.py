@@ -48,7 +48,6 @@ from train.search import (
     RATE_RANGE,
     SCREEN_RANGE,
     Point,
-    Race,
     front,
     interpolate,
     search,
@@ -64,6 +63,7 @@ from train.tune import (
     _space_seed,
     _validate,
     prescreen_evaluators,
+    race_of,
 )
 
 __all__ = ["SAMPLERS", "compare", "main"]
@@ -96,12 +96,8 @@ def initial_points(space: Space, label: str, seed: int) -> np.ndarray:
 def run_project(space, fam, ev, scr, seed: int, *, race: bool = False) -> tuple[list, int, int]:
     """The search's points, how many candidates it screened, and how many it raced out."""
     R = 1 if space.dim == 1 else _rounds(space.dim, 1.5)  # as train.tune.tune
-    heat = None
-    k = min(RACE_EPISODES, len(ev.seeds) // 3)  # as tune, or a third of short runs' episodes
-    if race and k:
-        head, tail = (BatchEvaluator(ev.env_kwargs, s, threads=ev.threads)
-                      for s in (ev.seeds[:k], ev.seeds[k:]))  # fmt: skip
-        heat = Race(lambda p: head(fam, p), lambda p: tail(fam, p), k)
+    # tune's race; a run of fewer than 48 episodes races on a third of them, so that it races.
+    heat = race_of(ev, fam, min(RACE_EPISODES, len(ev.seeds) // 3)) if race else None
     rates = _screen(scr, fam, prescreen_evaluators(scr))
     proposed = []
 

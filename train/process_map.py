@@ -2,10 +2,11 @@
 
 :func:`train.tune.tune` hands its independent jobs (one search per space, then one validation
 per space) to a mapper. :class:`ProcessMap` runs them in a pool of worker processes, one job
-per worker, each on one integrator thread: a single search does not keep two threads busy
-(its screening batches and its Python between batches leave the second one idle half the time),
-while two searches side by side do. Every job is seeded and a point's numbers do not depend on
-its batch or thread count, so the result is the serial run's bit for bit (``tests/test_tune.py``).
+per worker, each on one integrator thread: a single search on two threads kept 1.35 of two
+cores busy (its screening batches are small and Python runs between batches), two searches side
+by side 1.8-1.9 (``docs/baselines.md``, "Parallel jobs"). Every job is seeded and a point's
+numbers do not depend on its batch or thread count, so the result is the serial run's bit for
+bit (``tests/test_tune.py``).
 
 Jobs are started longest first (``cost``), the classic rule for a few workers and jobs of
 unequal length; results come back in the order of ``jobs``. Workers use the ``spawn`` start

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BIN_RATIO", "RATE_RANGE", "Point", "Race", "RateBins", "front", "interpolate",
-           "search", "thin"]
+__all__ = ["BIN_RATIO", "RACE_SLACK", "RATE_RANGE", "Point", "Race", "RateBins", "front",
+           "interpolate", "search", "thin"]
 
 #: Rates the front must cover densely (broadcasts per agent per second).
 RATE_RANGE = (0.5, 10.0)
@@ -38,6 +38,8 @@ INIT_ROUND = -1
 #: Points whose rate on a few screening episodes lies outside this range are not evaluated on
 #: all of them (a point broadcasting 50 times a second costs 20 of an ordinary one).
 SCREEN_RANGE = (0.3, 16.0)
+#: How far above the envelope on the first episodes a raced child may lie and still go on.
+RACE_SLACK = 0.15
 
 
 @dataclass
@@ -99,13 +101,13 @@ class Race:
     the first K and on the remaining episodes of ``evaluate``'s (in that order), so a child
     that survives gets ``evaluate``'s numbers bit for bit. A child whose error on the first
     episodes is more than ``slack`` above the envelope of every point's numbers on them, at its
-    rate there, is dropped (on the same episodes, so paired: ``benchmarks/tuning_race.py``
-    measures what that loses)."""
+    rate there, is dropped (on the same episodes, so paired: ``benchmarks/tuning_search.py``'s
+    ``race`` method measures what that loses)."""
 
     head: Callable[[np.ndarray], dict]
     tail: Callable[[np.ndarray], dict]
     episodes: int  # K, the head's
-    slack: float = 0.15
+    slack: float = RACE_SLACK
 
 
 @dataclass

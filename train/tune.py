@@ -61,6 +61,7 @@ from train.front import FORMAT, default_front_path, env_key, load_front
 from train.process_map import ProcessMap, default_workers
 from train.search import (
     INIT_ROUND,
+    RACE_SLACK,
     RATE_RANGE,
     SCREEN_RANGE,
     Point,
@@ -167,7 +168,7 @@ class SpaceJob:
     window: tuple[float, float] = RATE_RANGE
     progress: bool = True  # log each round on stderr
     race_episodes: int = 0  # > 0: children raced on that many episodes first (search.Race)
-    race_slack: float = 0.15
+    race_slack: float = RACE_SLACK
 
 
 def job_cost(job) -> float:
@@ -187,12 +188,7 @@ def run_space(job: SpaceJob):
     ev = BatchEvaluator(job.env_kwargs, job.seeds, threads=job.threads)
     scr = BatchEvaluator(job.env_kwargs, job.seeds[-SCREEN_EPISODES:], threads=job.threads)
     pre = prescreen_evaluators(scr)
-    race = None
-    k = job.race_episodes
-    if k and 0 < k < len(job.seeds):
-        head = BatchEvaluator(job.env_kwargs, job.seeds[:k], threads=job.threads)
-        tail = BatchEvaluator(job.env_kwargs, job.seeds[k:], threads=job.threads)
-        race = Race(lambda p: head(fam, p), lambda p: tail(fam, p), k, job.race_slack)
+    race = race_of(ev, fam, job.race_episodes, job.race_slack)
     classes = None if job.classes is None else np.asarray(job.classes, dtype=np.int64)
     space = Space(fam, ev.N, classes)
     t0 = time.perf_counter()
@@ -378,6 +374,16 @@ def _validate_group(job) -> list[Point]:
     return [Point(p.label, p.u, p.params, float(m["broadcast_rate"][k].mean()),
                   float(m["nav_ideal_error_mean"][k].mean()), float(m["return_mean"][k].mean()),
                   p.round) for k, p in enumerate(group)]  # fmt: skip
+
+
+def race_of(ev: BatchEvaluator, fam, episodes: int, slack: float = RACE_SLACK) -> Race | None:
+    """The race of ``fam`` over ``ev``'s episodes, its first ``episodes`` ahead (None when
+    that is none or all of them)."""
+    if not 0 < episodes < len(ev.seeds):
+        return None
+    head, tail = (BatchEvaluator(ev.env_kwargs, s, threads=ev.threads)
+                  for s in (ev.seeds[:episodes], ev.seeds[episodes:]))  # fmt: skip
+    return Race(lambda p: head(fam, p), lambda p: tail(fam, p), episodes, slack)
 
 
 def prescreen_evaluators(scr: BatchEvaluator) -> list[BatchEvaluator]:
