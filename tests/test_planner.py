@@ -22,6 +22,7 @@ def _cost(r, lam):
     ("decaying:0.05,0.5,2", 0.025, False),
     ("combined:0.04,0.3,1.5,0.1", 0.01, True),
     ("dynamic:0.03,0.5,1,2,0.5,0.1", 0.05, False),
+    ("dynamic:0.02,0.5,1,2,0.5,0.1", 0.02, True),
 ])
 def test_rollout_is_never_worse_than_its_base(base, lam, hold):
     from navenv.triggers import make_trigger
@@ -48,8 +49,51 @@ def test_planner_refuses_a_channel_and_a_hold_without_threshold():
     p = PL.RolloutPlanner(make_trigger("event:0.1"), 0.02)
     with pytest.raises(InvalidArgumentError, match="ideal channel"):
         evaluate([p], 2, 10**6, channel="delay:0.01", **FAST)
-    with pytest.raises(InvalidArgumentError, match="gap-threshold"):
-        PL.RolloutPlanner(make_trigger("dynamic:0.03,0.5,1,2,0.5,0.1"), 0.02, hold=True)
+    with pytest.raises(InvalidArgumentError, match="gap-threshold or the dynamic"):
+        PL.RolloutPlanner(make_trigger("periodic:0.5"), 0.02, hold=True)
+
+
+@pytest.mark.parametrize("base", ["dynamic:0.02,0.5,1,2,0.5,0.1",
+                                  "dynamic:0.02,0.5,1,2,0.5,0/0.03,0.4,1,2,0.5,0/"
+                                  "0.03,0.4,1,2,0.5,0/0.02,0.5,1,2,0.5,0"])
+def test_a_hold_mutes_the_dynamic_rule_and_its_eta_decays_freely(base):
+    # The held agent must not broadcast for the period while the others go on as before, its
+    # eta must decay as exp(-beta t) (the forcing off: a raised c0 alone would feed d c0^2 into
+    # it), and the rows must come back as they were.
+    from navenv import _kernel as K
+    from navenv import ncs_v0
+    from navenv.simulator import Counters, advance
+    from navenv.triggers import make_trigger
+
+    trig = make_trigger(base)
+    core = ncs_v0.batched_env(num_envs=8, action_mode="broadcast", trigger=trig, **FAST)
+    core.reset(seed=3)
+    planner = PL.RolloutPlanner(trig, 0.02, hold=True, threads=1)
+    planner._core = core
+    planner._rows_per_agent = core._trig_rows // core.N
+    st = core.state
+    nsub = 10 * core.cfg.substeps_per_decision  # 0.5 s, at the start: every agent broadcasts
+    held = PL._tile(st, np.arange(st.B), 1)
+    free = PL._tile(st, np.arange(st.B), 1)
+    Q0 = held.Q.copy()
+    mask = np.zeros((st.B, core.N), dtype=bool)
+    mask[:, 1] = True
+    saved = planner._apply_hold(held, mask)
+    r = K.DYN_ROWS
+    assert held.Q[r, 0] == PL._HOLD_C0 and held.Q[r + 4, 0] == 0.0
+    eta0 = Q0[r + K.DYN_ETA].copy()
+    ch, cf = Counters.zeros(core.N, st.B), Counters.zeros(core.N, st.B)
+    for s, c in ((held, ch), (free, cf)):
+        advance(core.network, s, nsub, core.cfg.substep, trig, counters=c, threads=1)
+    assert (cf.bcount[1] > 0).all() and (ch.bcount[1] == 0).all()
+    beta = Q0[r + 3]
+    np.testing.assert_allclose(held.Q[r + K.DYN_ETA], eta0 * np.exp(-beta * nsub
+                                                                  * core.cfg.substep),
+                               rtol=1e-12, atol=1e-300)
+    held.Q[saved[0]] = saved[1]
+    keep = np.ones(len(Q0), dtype=bool)
+    keep[K.DYN_ETA::r] = keep[K.DYN_TRIAL::r] = False  # eta itself moves on
+    np.testing.assert_array_equal(held.Q[keep], Q0[keep])
 
 
 def test_the_planner_file_is_refused_beside_another_front(tmp_path):

@@ -3,7 +3,8 @@ better than the tuned analytic envelope any broadcast policy can do.
 
 The planner is centralized and reads the whole state of every copy. At each decision instant it
 tries every candidate joint action (per agent: *follow* the base trigger, *broadcast now*, and
-with ``--hold`` also *hold*: no base broadcast of that agent until the next decision) on a copy of
+with ``--hold`` also *hold*: no base broadcast of that agent until the next decision, see
+:func:`hold_rows`) on a copy of
 the whole state (integrator state, held values, the trigger's internal variables), follows the
 base trigger from there **to the episode's end**, and takes the candidate with the lowest
 ``error + lam * rate`` over the episode (the time mean of ``max_i ||y_i^s - y_i^id||`` and the
@@ -50,8 +51,33 @@ __all__ = ["RolloutPlanner", "base_for", "candidates", "lam_for_rate", "main"]
 
 #: What a candidate does with one agent for one decision period.
 FOLLOW, BROADCAST, HOLD = 0, 1, 2
-#: The threshold scale a held agent's rule gets for one decision period (it cannot fire).
+#: The threshold level a held agent's gap-threshold rule gets for one decision period (it
+#: cannot fire), and the dynamic rule's offset ``c0`` (its static term out of reach).
 _HOLD_LEVEL = 1e12
+_HOLD_C0 = 1e6
+
+
+def hold_rows(trigger) -> tuple[tuple[int, float], ...]:
+    """What a hold writes into one agent's parameter rows for one decision period, as (row
+    within the agent's block, value) pairs; the rows are restored afterwards.
+
+    A gap-threshold rule gets its level (the first parameter) out of reach. The dynamic rule
+    (``navenv.triggers.Dynamic``: fires when ``theta (d ||e||^2 - sigma q / 4 - d c0^2) >= eta``,
+    ``eta' = -beta eta + delta S``) gets ``c0`` out of reach *and* ``delta = 0``: with the
+    forcing off, ``c0`` does not enter ``eta``, which decays freely over the hold (a mute
+    cannot leave ``eta`` as it would have been: its forcing is the gap the mute lets grow).
+    Raising ``c0`` alone would feed ``d c0^2`` into ``eta``, and ``theta = 0`` alone would
+    still fire once ``eta`` reached 0."""
+    from navenv import _kernel as K
+
+    if trigger.kind == K.TRIG_DYNAMIC:
+        return ((0, _HOLD_C0), (4, 0.0))  # c0, delta (Dynamic.PARAMS order)
+    if trigger.gap_threshold:
+        return ((0, _HOLD_LEVEL),)
+    raise InvalidArgumentError(
+        f"hold: needs a gap-threshold or the dynamic base trigger (a hold puts its threshold "
+        f"out of reach for one period), got {trigger!r}"
+    )
 
 
 def candidates(N: int, hold: bool = False, max_changed: int | None = None) -> np.ndarray:
@@ -80,11 +106,7 @@ class RolloutPlanner(NativeBase, Policy):
         from navenv.triggers import make_trigger
 
         self.base = make_trigger(base)
-        if not self.base.gap_threshold and hold:
-            raise InvalidArgumentError(
-                f"hold: needs a gap-threshold base trigger (its threshold is raised for one "
-                f"period), got {self.base!r}"
-            )
+        self._hold_rows = hold_rows(self.base) if hold else ()
         self.lam = float(lam)
         self.hold = bool(hold)
         self.max_changed = max_changed
@@ -168,14 +190,18 @@ class RolloutPlanner(NativeBase, Policy):
 
     # -- hold: the agent's threshold is out of reach for one decision period -----------------
     def _apply_hold(self, state: BatchState, held: np.ndarray):
-        """Raise the threshold rows of held agents (copies x agents); returns what to restore."""
+        """Write :func:`hold_rows` into the rows of held agents (copies x agents); returns what
+        to restore."""
         if not held.any():
             return None
         k = self._rows_per_agent
         b_idx, i_idx = np.nonzero(held)
-        rows = i_idx * k  # the first parameter of every gap-threshold rule is its level
-        saved = (rows, b_idx), state.Q[rows, b_idx].copy()
-        state.Q[rows, b_idx] = _HOLD_LEVEL
+        offs = np.array([o for o, _ in self._hold_rows])
+        vals = np.array([v for _, v in self._hold_rows])
+        rows = (i_idx[:, None] * k + offs).ravel()  # the base's rows come first in Q
+        cols = np.repeat(b_idx, len(offs))
+        saved = (rows, cols), state.Q[rows, cols].copy()
+        state.Q[rows, cols] = np.tile(vals, len(b_idx))
         return saved
 
     def _hold_now(self, st: BatchState, idx: np.ndarray, held: np.ndarray) -> None:
