@@ -91,7 +91,10 @@ def announce() -> None:
 
 def log_to_stderr(level: int = logging.INFO) -> logging.Handler:
     """Show the ``navenv`` logger's lines on stderr (what the command-line tools call first),
-    with the lines logged before; returns the handler (one per process)."""
+    with the lines logged before; returns the handler (one per process).
+
+    A command asked for its ``--help`` compiles nothing: the cold-cache line then waits for
+    the first simulate or env (:func:`announce`) instead of being shown at once."""
     for h in LOG.handlers:
         if getattr(h, "_navenv_cli", False):
             return h
@@ -100,6 +103,7 @@ def log_to_stderr(level: int = logging.INFO) -> logging.Handler:
     handler._navenv_cli = True
     LOG.addHandler(handler)
     LOG.setLevel(level)
-    while _pending:
-        LOG.info(_pending.pop(0))
+    if not {"-h", "--help"} & set(sys.argv[1:]):
+        while _pending:
+            LOG.info(_pending.pop(0))
     return handler

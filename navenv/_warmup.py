@@ -2,36 +2,98 @@
 
 ``python -m navenv._warmup`` is what CI runs before the tests, so that parallel test workers
 load the numba cache instead of compiling the same kernels side by side.
+
+On a cold cache with more than one core the two paths that share no entry point, one copy
+(``simulate``, the PettingZoo env) and a batch of copies (the vector env, batched studies),
+compile in two processes side by side; this process then loads both from the disk cache.
+Numba writes each cache file to a temporary name and renames it, so two processes that
+compile a shared helper both write a whole file (numba's docs, "Cache Sharing"). A part
+that fails in its process is compiled here, as without the processes.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
 
+#: The parts of the compile that share no entry point.
+PARTS = ("one", "batch")
 
-def compile_all() -> float:
-    """Run the serial and the parallel integrator and an environment step once; returns the
-    seconds it took."""
+
+def compile_part(part: str) -> None:
+    """Compile (or load) one part of :data:`PARTS`: ``"one"`` the single-copy step, simulate,
+    the env's step with and without a channel, and the batched generated step; ``"batch"``
+    the threaded kernel over copies."""
     import navenv
     from navenv import _codegen, triggers
     from navenv.simulator import advance, initial_state, set_trigger
 
-    start = time.perf_counter()
     net = navenv.scenarios.paper()
-    _codegen.step_function(net, force=True)  # the env's and simulate's single-copy step
-    _codegen.step_function(net, force=True, batched=True)  # the vector env's, over copies
-    navenv.simulate(net, triggers.Event(0.4), np.zeros(4), 0.01)  # serial, single copy
-    trig = triggers.Event(0.4)
-    unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)
-    st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
-    set_trigger(st, trig, 4)
-    advance(net, st, 2, 1e-3, trig, threads=2)  # parallel over copies
-    for channel in (None, "delay:0.01"):  # the environment's compiled step, and a channel
-        env = navenv.parallel_env(max_cycles=2, channel=channel)
-        env.reset(seed=0)
-        env.step({a: 0.0 for a in env.agents})
+    if part == "one":
+        _codegen.step_function(net, force=True)  # the env's and simulate's single-copy step
+        navenv.simulate(net, triggers.Event(0.4), np.zeros(4), 0.01)  # serial, single copy
+        for channel in (None, "delay:0.01"):  # the environment's compiled step, and a channel
+            env = navenv.parallel_env(max_cycles=2, channel=channel)
+            env.reset(seed=0)
+            env.step({a: 0.0 for a in env.agents})
+        # The vector env's generated step (a C callback of its own) here, not with the kernel
+        # over copies: so the two processes take about as long (100 + 30 s against 160 s).
+        _codegen.step_function(net, force=True, batched=True)
+    elif part == "batch":
+        trig = triggers.Event(0.4)
+        unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)
+        st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
+        set_trigger(st, trig, 4)
+        advance(net, st, 2, 1e-3, trig, threads=2)  # parallel over copies
+    else:
+        raise ValueError(f"part: {part!r} is not one of {PARTS}")
+
+
+def _cold() -> bool:
+    from navenv import _compile_notice
+
+    try:
+        return _compile_notice.cold_message() is not None
+    except OSError:
+        return False
+
+
+def _cores() -> int:
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def precompile() -> bool:
+    """Before a command that runs both paths (the main job: the batched core to train and
+    evaluate, the PettingZoo env for its episode figure): on a cold cache with more than one
+    core, :func:`compile_all` in processes side by side, instead of one path after the other
+    as they are first used. Returns whether it compiled; a warm cache costs nothing here."""
+    if _cores() < 2 or not _cold():
+        return False
+    compile_all(parallel=True)
+    return True
+
+
+def compile_all(parallel: bool | None = None) -> float:
+    """Compile every part of :data:`PARTS` (in processes side by side when ``parallel``; by
+    default when the cache is cold and more than one core is free), then load them here;
+    returns the seconds it took."""
+    start = time.perf_counter()
+    if parallel is None:
+        parallel = _cores() > 1 and _cold()
+    if parallel:
+        procs = [subprocess.Popen([sys.executable, "-c", "from navenv._warmup import "
+                                   f"compile_part; compile_part({p!r})"])
+                 for p in PARTS]  # fmt: skip
+        for p in procs:
+            p.wait()
+    for part in PARTS:
+        compile_part(part)
     return time.perf_counter() - start
 
 

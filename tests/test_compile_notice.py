@@ -67,6 +67,16 @@ def test_a_cold_cache_is_announced_on_stderr_by_the_tools_only(tmp_path):
     assert silent.returncode == 0 and silent.stdout == "" and silent.stderr == ""
 
 
+def test_a_command_asked_for_its_help_does_not_announce_a_compile(tmp_path):
+    # --help compiles nothing; the line would say what does not happen.
+    code = "import sys; sys.argv[1:] = ['{}']; import navenv; navenv.log_to_stderr()"
+    for flag in ("--help", "-h"):
+        out = _python(code.format(flag), tmp_path)
+        assert out.returncode == 0 and out.stderr == "", out.stderr
+    shown = _python(code.format("--json"), tmp_path)
+    assert "compiling the simulation kernels" in shown.stderr
+
+
 def test_a_warm_cache_says_nothing(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
     for source in SOURCES:

@@ -267,6 +267,9 @@ def main(argv=None) -> dict:
     # The return first dips (towards large thresholds) and passes its start after about 600k.
     ppo.add_argument("--timesteps", type=int, default=1_000_000, help="PPO agent-steps to train")
     args = ap.parse_args(argv)
+    from navenv._warmup import precompile
+
+    precompile()  # a first run compiles both paths side by side (a warm cache: nothing)
 
     from train.evaluate import format_table, pareto_plot, write_json
 
