@@ -47,7 +47,7 @@ from train.families import FAMILIES
 from train.files import atomic_write_text, json_default
 from train.front import default_front_path, env_key, front_digest, load_front
 
-__all__ = ["RolloutPlanner", "base_for", "candidates", "lam_for_rate", "main"]
+__all__ = ["RolloutPlanner", "base_for", "candidates", "hold_rows", "lam_for_rate", "main"]
 
 #: What a candidate does with one agent for one decision period.
 FOLLOW, BROADCAST, HOLD = 0, 1, 2
@@ -68,10 +68,10 @@ def hold_rows(trigger) -> tuple[tuple[int, float], ...]:
     cannot leave ``eta`` as it would have been: its forcing is the gap the mute lets grow).
     Raising ``c0`` alone would feed ``d c0^2`` into ``eta``, and ``theta = 0`` alone would
     still fire once ``eta`` reached 0."""
-    from navenv import _kernel as K
+    from navenv.triggers import Dynamic
 
-    if trigger.kind == K.TRIG_DYNAMIC:
-        return ((0, _HOLD_C0), (4, 0.0))  # c0, delta (Dynamic.PARAMS order)
+    if trigger.kind == Dynamic.kind:
+        return ((Dynamic.PARAMS.index("c0"), _HOLD_C0), (Dynamic.PARAMS.index("delta"), 0.0))
     if trigger.gap_threshold:
         return ((0, _HOLD_LEVEL),)
     raise InvalidArgumentError(
