@@ -72,16 +72,22 @@ def cold_message() -> str | None:
     )
 
 
+def cold_message_or_none() -> str | None:
+    """:func:`cold_message`, or None when the cache cannot be read (an unreadable cache is
+    not the user's problem: say nothing, and compile as usual)."""
+    try:
+        return cold_message()
+    except OSError:
+        return None
+
+
 def announce() -> None:
     """Log the cold-cache line once per process: at import, and again at the first simulate or
     env (what compiles) if nobody listened before; :func:`log_to_stderr` shows it too."""
     global _checked
     if not _checked:
         _checked = True
-        try:
-            msg = cold_message()
-        except OSError:  # an unreadable cache is not the user's problem: say nothing
-            msg = None
+        msg = cold_message_or_none()
         if msg is not None:
             _pending.append(msg)
     if _pending and LOG.isEnabledFor(logging.INFO) and LOG.hasHandlers():

@@ -56,10 +56,7 @@ def compile_part(part: str) -> None:
 def _cold() -> bool:
     from navenv import _compile_notice
 
-    try:
-        return _compile_notice.cold_message() is not None
-    except OSError:
-        return False
+    return _compile_notice.cold_message_or_none() is not None
 
 
 def _cores() -> int:
@@ -90,15 +87,28 @@ def compile_all(parallel: bool | None = None) -> float:
         procs = [subprocess.Popen([sys.executable, "-c", "from navenv._warmup import "
                                    f"compile_part; compile_part({p!r})"])
                  for p in PARTS]  # fmt: skip
-        for p in procs:
-            p.wait()
+        try:
+            for p in procs:
+                p.wait()
+        finally:  # interrupted: no compile goes on behind the user's back
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
     for part in PARTS:
         compile_part(part)
     return time.perf_counter() - start
 
 
 if __name__ == "__main__":
+    import argparse
+
     from navenv import log_to_stderr
 
+    ap = argparse.ArgumentParser(prog="python -m navenv._warmup", description="Compile the "
+                                 "paper scenario's kernels and generated steps into the cache.")
+    ap.add_argument("--serial", action="store_true", help="one path after the other in this "
+                    "process (the default on a cold cache with two cores: side by side)")
+    args = ap.parse_args()
     log_to_stderr()  # the one-off compile notice, and the library's log lines
-    print(f"navenv: integrator compiled or loaded from cache in {compile_all():.1f} s")
+    seconds = compile_all(parallel=False if args.serial else None)
+    print(f"navenv: integrator compiled or loaded from cache in {seconds:.1f} s")

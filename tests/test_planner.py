@@ -68,9 +68,7 @@ def test_a_hold_mutes_the_dynamic_rule_and_its_eta_decays_freely(base):
     trig = make_trigger(base)
     core = ncs_v0.batched_env(num_envs=8, action_mode="broadcast", trigger=trig, **FAST)
     core.reset(seed=3)
-    planner = PL.RolloutPlanner(trig, 0.02, hold=True, threads=1)
-    planner._core = core
-    planner._rows_per_agent = core._trig_rows // core.N
+    planner = PL.RolloutPlanner(trig, 0.02, hold=True, threads=1).bind(core)
     st = core.state
     nsub = 10 * core.cfg.substeps_per_decision  # 0.5 s, at the start: every agent broadcasts
     held = PL._tile(st, np.arange(st.B), 1)

@@ -44,6 +44,31 @@ def test_a_cold_cache_compiles_each_part_in_a_process_of_its_own(monkeypatch):
     assert spawned == []  # one core: nothing to run side by side
 
 
+def test_an_interrupted_warm_up_leaves_no_compile_running(monkeypatch):
+    started = []
+
+    def popen(args, **kwargs):
+        started.append(_POPEN(["sleep", "60"]))
+        return started[-1]
+
+    monkeypatch.setattr(_warmup.subprocess, "Popen", popen)
+    monkeypatch.setattr(_warmup, "_cold", lambda: True)
+    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
+    real_wait = _POPEN.wait
+
+    def interrupted(self, timeout=None):
+        if self is started[0] and self.poll() is None:
+            raise KeyboardInterrupt  # Ctrl-C while the first part compiles
+        return real_wait(self, timeout)
+
+    monkeypatch.setattr(_POPEN, "wait", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _warmup.compile_all()
+    monkeypatch.setattr(_POPEN, "wait", real_wait)
+    assert len(started) == len(_warmup.PARTS)
+    assert all(p.wait(timeout=10) is not None for p in started)  # killed, not left running
+
+
 def test_precompile_runs_only_on_a_cold_cache_with_cores_to_spare(monkeypatch):
     ran = []
     monkeypatch.setattr(_warmup, "compile_all", lambda parallel=None: ran.append(parallel))
