@@ -41,6 +41,35 @@ def test_candidate_sets():
     assert PL.candidates(4, hold=True).shape == (81, 4)
     one = PL.candidates(4, hold=True, max_changed=1)
     assert one.shape == (9, 4) and ((one != PL.FOLLOW).sum(axis=1) <= 1).all()
+    four = PL.candidates(4, hold=True, max_changed=1, broadcast_hold=True)
+    assert four.shape == (13, 4) and (four == PL.BROADCAST_HOLD).sum() == 4
+    assert PL.candidates(2, broadcast_hold=True).shape == (9, 2)
+
+
+@pytest.mark.parametrize("base", ["event:0.0005", "dynamic:0.0005,0,1,2,0,0"])
+def test_broadcast_then_hold_sends_once_and_mutes_the_rest_of_the_period(base):
+    # The chosen agent broadcasts at the decision instant and not again in that period (its base
+    # would fire many times), the others follow the base; the next period is the base's again.
+    from navenv import ncs_v0
+    from navenv.triggers import make_trigger
+
+    trig = make_trigger(base)
+    core = ncs_v0.batched_env(num_envs=2, action_mode="broadcast", trigger=trig, **FAST)
+    core.reset(seed=5)
+    planner = PL.RolloutPlanner(trig, 0.02, broadcast_hold=True, threads=1).bind(core)
+    pick = [k for k, c in enumerate(planner.cands)
+            if c[1] == PL.BROADCAST_HOLD and (np.delete(c, 1) == PL.FOLLOW).all()]
+    cost = np.ones((2, len(planner.cands)))
+    cost[0, pick[0]] = 0.0  # copy 0: agent 1 broadcasts, then holds; copy 1 follows the base
+    cost[1, 0] = 0.0
+    actions = planner.decide(np.arange(2), cost)
+    assert actions.tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
+    sent = core.step(actions)[4]["broadcasts"]  # (B, N) in the period
+    assert sent[0, 1] == 1 and sent[1, 1] > 1, sent
+    assert (sent[:, [0, 2, 3]] > 1).all(), sent
+    planner._restore_held(core.state)  # what the next decision does first
+    again = core.step(np.zeros_like(actions))[4]["broadcasts"]
+    assert again[0, 1] > 1, again
 
 
 def test_planner_refuses_a_channel_and_a_hold_without_threshold():

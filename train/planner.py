@@ -2,9 +2,9 @@
 better than the tuned analytic envelope any broadcast policy can do.
 
 The planner is centralized and reads the whole state of every copy. At each decision instant it
-tries every candidate joint action (per agent: *follow* the base trigger, *broadcast now*, and
-with ``--hold`` also *hold*: no base broadcast of that agent until the next decision, see
-:func:`hold_rows`) on a copy of
+tries every candidate joint action (per agent: *follow* the base trigger, *broadcast now*, with
+``--hold`` also *hold*: no base broadcast of that agent until the next decision, see
+:func:`hold_rows`, and with ``--broadcast-hold`` *broadcast now, then hold*) on a copy of
 the whole state (integrator state, held values, the trigger's internal variables), follows the
 base trigger from there **to the episode's end**, and takes the candidate with the lowest
 ``error + lam * rate`` over the episode (the time mean of ``max_i ||y_i^s - y_i^id||`` and the
@@ -47,10 +47,11 @@ from train.families import FAMILIES
 from train.files import atomic_write_text, json_default
 from train.front import default_front_path, env_key, front_digest, load_front
 
-__all__ = ["RolloutPlanner", "base_for", "candidates", "hold_rows", "lam_for_rate", "main"]
+__all__ = ["RolloutPlanner", "base_for", "candidates", "hold_rows", "lam_for_rate", "main",
+           "planner_name"]
 
 #: What a candidate does with one agent for one decision period.
-FOLLOW, BROADCAST, HOLD = 0, 1, 2
+FOLLOW, BROADCAST, HOLD, BROADCAST_HOLD = 0, 1, 2, 3
 #: The threshold level a held agent's gap-threshold rule gets for one decision period (it
 #: cannot fire), and the dynamic rule's offset ``c0`` (its static term out of reach).
 _HOLD_LEVEL = 1e12
@@ -80,10 +81,13 @@ def hold_rows(trigger) -> tuple[tuple[int, float], ...]:
     )
 
 
-def candidates(N: int, hold: bool = False, max_changed: int | None = None) -> np.ndarray:
-    """Joint actions (C, N): every combination of follow / broadcast (/ hold) per agent with at
-    most ``max_changed`` agents off the base; row 0 is *follow* for every agent."""
-    choices = (FOLLOW, BROADCAST, HOLD) if hold else (FOLLOW, BROADCAST)
+def candidates(N: int, hold: bool = False, max_changed: int | None = None,
+               broadcast_hold: bool = False) -> np.ndarray:
+    """Joint actions (C, N): every combination of follow / broadcast (/ hold) (/ broadcast then
+    hold) per agent with at most ``max_changed`` agents off the base; row 0 is *follow* for
+    every agent."""
+    choices = (FOLLOW, BROADCAST) + ((HOLD,) if hold else ()) + (
+        (BROADCAST_HOLD,) if broadcast_hold else ())
     rows = [c for c in itertools.product(choices, repeat=N)
             if max_changed is None or sum(v != FOLLOW for v in c) <= max_changed]  # fmt: skip
     return np.array(rows, dtype=np.int64)
@@ -102,16 +106,17 @@ class RolloutPlanner(NativeBase, Policy):
     privileged = True
 
     def __init__(self, base, lam: float, *, hold: bool = False, max_changed: int | None = None,
-                 threads: int = 2, name: str | None = None) -> None:
+                 broadcast_hold: bool = False, threads: int = 2, name: str | None = None) -> None:
         from navenv.triggers import make_trigger
 
         self.base = make_trigger(base)
-        self._hold_rows = hold_rows(self.base) if hold else ()
+        self._hold_rows = hold_rows(self.base) if hold or broadcast_hold else ()
         self.lam = float(lam)
         self.hold = bool(hold)
+        self.broadcast_hold = bool(broadcast_hold)
         self.max_changed = max_changed
         self.threads = int(threads)
-        self.name = name or f"planner:{self.lam:.4g}" + ("+hold" if hold else "")
+        self.name = name or planner_name(self.lam, hold, broadcast_hold)
         self._held = None
         self.decisions = 0
 
@@ -124,7 +129,7 @@ class RolloutPlanner(NativeBase, Policy):
                 "planner: restricted to the ideal channel (a copied state would carry the "
                 "channel's future draws)"
             )
-        self.cands = candidates(core.N, self.hold, self.max_changed)
+        self.cands = candidates(core.N, self.hold, self.max_changed, self.broadcast_hold)
         trig_rows = core._trig_rows
         self._rows_per_agent = trig_rows // core.N
         return self
@@ -157,8 +162,8 @@ class RolloutPlanner(NativeBase, Policy):
         left = int(steps_left[live].max())
         tiled = _tile(st, idx, C)
         cand = np.tile(self.cands, (len(idx), 1))  # (len(idx) C, N), episode-major
-        force = np.ascontiguousarray((cand == BROADCAST).T)
-        saved = self._apply_hold(tiled, cand == HOLD)
+        force = np.ascontiguousarray(_broadcasts(cand).T)
+        saved = self._apply_hold(tiled, _holds(cand))
         c1 = Counters.zeros(N, tiled.B)
         advance(core.network, tiled, nsub, cfg.substep, self.base, force=force, counters=c1,
                 xmax=cfg.divergence_bound, threads=self.threads)  # fmt: skip
@@ -183,8 +188,8 @@ class RolloutPlanner(NativeBase, Policy):
             return actions
         best = np.argmin(cost, axis=1)  # ties: the lowest index, following the base first
         chosen = self.cands[best]  # (len(idx), N)
-        actions[idx] = (chosen == BROADCAST).astype(np.int64)
-        self._hold_now(core.state, idx, chosen == HOLD)
+        actions[idx] = _broadcasts(chosen).astype(np.int64)
+        self._hold_now(core.state, idx, _holds(chosen))
         self.decisions += len(idx)
         return actions
 
@@ -215,6 +220,22 @@ class RolloutPlanner(NativeBase, Policy):
             (rows, cols), vals = self._held
             st.Q[rows, cols] = vals
             self._held = None
+
+
+def _broadcasts(cand: np.ndarray) -> np.ndarray:
+    """Where a candidate broadcasts at the decision instant."""
+    return (cand == BROADCAST) | (cand == BROADCAST_HOLD)
+
+
+def _holds(cand: np.ndarray) -> np.ndarray:
+    """Where a candidate holds the base for the period (after its broadcast, if any)."""
+    return (cand == HOLD) | (cand == BROADCAST_HOLD)
+
+
+def planner_name(lam: float, hold: bool = False, broadcast_hold: bool = False) -> str:
+    """The planner's policy name at price ``lam`` with its extra candidates."""
+    return f"planner:{lam:.4g}" + ("+hold" if hold else "") + (
+        "+bhold" if broadcast_hold else "")
 
 
 def _tile(st: BatchState, idx: np.ndarray, C: int) -> BatchState:
@@ -254,7 +275,8 @@ def _trigger_of(entry: dict):
 
 
 def run(env_kwargs: dict, data: dict, lams, *, episodes: int = 50, seed: int = EVAL_SEED,
-        hold: bool = False, max_changed=None, threads: int = 2, progress=None) -> dict:
+        hold: bool = False, max_changed=None, broadcast_hold: bool = False, threads: int = 2,
+        progress=None) -> dict:
     """The planner at each price of ``lams`` and the tuned envelope, evaluated on the same
     episodes; per price: the planner's metrics, its base's, and the paired difference to the
     envelope at the planner's rate."""
@@ -265,8 +287,7 @@ def run(env_kwargs: dict, data: dict, lams, *, episodes: int = 50, seed: int = E
         b = base_for(data, lam)
         bases.append(b["policy"])
         planners.append(RolloutPlanner(_trigger_of(b), lam, hold=hold, max_changed=max_changed,
-                                       threads=threads,
-                                       name=f"planner:{lam:.4g}" + ("+hold" if hold else "")))
+                                       broadcast_hold=broadcast_hold, threads=threads))
     t0 = time.perf_counter()
     res, env = front_results(data, episodes, seed, extra=list(dict.fromkeys(bases)),
                              threads=threads, env_kwargs=env_kwargs)  # fmt: skip
@@ -294,7 +315,8 @@ def run(env_kwargs: dict, data: dict, lams, *, episodes: int = 50, seed: int = E
             "per_episode": {"nav_ideal_error_mean": r["per_episode"]["nav_ideal_error_mean"],
                             "broadcast_rate": r["per_episode"]["broadcast_rate"]},
         })  # fmt: skip
-    return {"episodes": episodes, "seed": seed, "hold": hold, "rows": rows,
+    return {"episodes": episodes, "seed": seed, "hold": hold,
+            "broadcast_hold": broadcast_hold, "rows": rows,
             "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
@@ -326,6 +348,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--lams", type=float, nargs="+", help="prices (instead of --rates)")
     ap.add_argument("--episodes", type=int, default=50, help=f"held-out episodes from {EVAL_SEED}")
     ap.add_argument("--hold", action="store_true", help="add the hold candidate per agent")
+    ap.add_argument("--broadcast-hold", action="store_true",
+                    help="add the candidate 'broadcast now, then hold' per agent")
     ap.add_argument("--max-changed", type=int, help="at most this many agents off the base")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", metavar="PATH", help="write the rows as JSON")
@@ -339,7 +363,8 @@ def main(argv=None) -> dict:
     data = load_front(args.front or default_front_path(env_kwargs), env_kwargs)
     lams = args.lams or [lam_for_rate(data, r) for r in args.rates]
     out = run(env_kwargs, data, lams, episodes=args.episodes, hold=args.hold,
-              max_changed=args.max_changed, threads=args.threads,
+              max_changed=args.max_changed, broadcast_hold=args.broadcast_hold,
+              threads=args.threads,
               progress=lambda m: print(m, file=sys.stderr, flush=True))  # fmt: skip
     print(format_rows(out))
     print(f"{len(lams)} prices x {args.episodes} episodes in {out['seconds']:.0f} s")
