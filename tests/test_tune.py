@@ -13,7 +13,7 @@ from train import front as F
 from train import tune as TU
 from train.evaluate import EVAL_SEED, TRAIN_SEED_LIMIT, evaluate
 from train.families import FAMILIES, BatchEvaluator, Space, bound_hits, policy_name
-from train.search import Point, front, interpolate, thin
+from train.search import Point, RateBins, front, interpolate, thin
 
 # Short episodes: the tests check the machinery, not the numbers.
 FAST = {"scenario": "paper", "horizon": 2.0}
@@ -98,6 +98,14 @@ def test_a_negative_race_is_refused():
         TU.tune(FAST, spaces=SPACES, episodes=4, race_episodes=-1, progress=None)
 
 
+@pytest.mark.parametrize("flag", ["--heldout-episodes", "--episodes"])
+def test_an_episode_count_below_one_is_refused_before_the_search(flag, capsys):
+    # Found after the search (the held-out evaluation), it used to lose the whole run.
+    with pytest.raises(SystemExit):
+        TU.main([flag, "0", "--spaces", "event@native"])
+    assert f"{flag}: needs 1 or more episodes, got 0" in capsys.readouterr().err
+
+
 def test_the_longest_search_starts_first():
     shared = TU.SpaceJob(FAST, [0], 1, "dynamic@native", 14, 1, 0)
     degree = TU.SpaceJob(FAST, [0], 1, "combined@native", 18, 1, 0, window=(0.8, 1.8))
@@ -170,6 +178,24 @@ def test_front_and_thinning():
     assert t[0].rate == 1.0 and t[-1].rate == 2.5 and len(t) <= len(f)
     for r in np.geomspace(1.0, 2.5, 50):
         assert interpolate(t, float(r)) <= interpolate(f, float(r)) + 1e-15  # never raised
+
+
+def test_the_search_bins_are_finer_where_the_envelope_is_steep():
+    # Below FINE_BELOW a bin spans FINE_RATIO, above it BIN_RATIO, and the coarse bins keep the
+    # edges they have without the fine ones (so the search above them is unchanged in kind).
+    from train import search as S
+
+    bins = RateBins(fine=(S.FINE_BELOW, S.FINE_RATIO))
+    ratios = bins.edges[1:] / bins.edges[:-1]
+    fine = bins.edges[1:] <= S.FINE_BELOW * (1 + 1e-12)
+    np.testing.assert_allclose(ratios[fine], S.FINE_RATIO, rtol=1e-12)
+    np.testing.assert_allclose(ratios[~fine], S.BIN_RATIO, rtol=1e-12)
+    assert bins.edges[0] <= S._BIN_SPAN[0] and bins.edges[-1] >= S._BIN_SPAN[1]
+    assert fine.sum() >= 10 and bins.index(0.5) != bins.index(0.52)
+    assert len(bins.best) == len(bins.edges) - 1 and len(RateBins().best) < len(bins.best)
+    # Finer bins, fewer children each: about as many children per unit of log-rate as before.
+    kids = np.array([bins.children(j) for j in range(len(bins.best))])
+    assert (kids[fine] == 1).all() and (kids[~fine] == S.CHILDREN_PER_BIN).all()
 
 
 def test_policy_names_of_points_run_the_points_numbers():

@@ -1,12 +1,13 @@
 """The lowest error at every broadcast rate: a search over one family's parameters.
 
-The rate axis is cut into bins (ratio ``BIN_RATIO``); each bin keeps the best point (lowest mean
-error on the training episodes) whose mean rate falls in it. A round perturbs every bin's best
-point (Gaussian steps in the unit coordinates of :class:`train.families.Space`, the step
-shrinking with the round number), and moves the scale parameter of the nearest bin's best point
-towards each empty bin; all of a round's points are evaluated in one batch. The budget is a
-number of rounds, and the step schedule depends only on the round index, so the first R rounds
-of a run with budget 2R are a run with budget R: doubling the budget is a nested experiment
+The rate axis is cut into bins (ratio ``BIN_RATIO``, finer below ``FINE_BELOW``); each bin keeps
+the best point (lowest mean error on the training episodes) whose mean rate falls in it. A round
+perturbs every bin's best point (Gaussian steps in the unit coordinates of
+:class:`train.families.Space`, the step shrinking with the round number), and moves the scale
+parameter of the nearest bin's best point towards each empty bin; all of a round's points are
+evaluated in one batch. The budget is a number of rounds, and the step schedule depends only on
+the round index, so the first R rounds of a run with budget 2R are a run with budget R: doubling
+the budget is a nested experiment
 (:func:`search` returns the snapshot after each requested round).
 
 This is an evolution strategy per rate bin, seeded by a scrambled Sobol sample of the box and by
@@ -33,6 +34,14 @@ RATE_RANGE = (0.5, 10.0)
 BIN_RATIO = 1.1
 #: Bins extend a little beyond RATE_RANGE so that its ends are interpolated, not extrapolated.
 _BIN_SPAN = (0.42, 12.0)
+#: Below this rate the bins are finer (ratio FINE_RATIO): there the envelope falls steeply as
+#: communication vanishes (paper scenario: log-log slope about -3 over 0.5-0.8 /s against about
+#: -1.2 over 1.2-5 /s), so a 1.1 bin spans some 30 % of error and one best point per bin leaves
+#: the interpolated envelope at the low end to chance; 1.04 spans about what 1.1 spans at slope -1.
+FINE_BELOW = 0.8
+FINE_RATIO = 1.04
+#: Children per round of a bin of ratio BIN_RATIO (a finer bin gets proportionally fewer).
+CHILDREN_PER_BIN = 2
 #: The round number of the given starting points (the old grids): they are kept apart.
 INIT_ROUND = -1
 #: Points whose rate on a few screening episodes lies outside this range are not evaluated on
@@ -66,11 +75,25 @@ class Point:
 class RateBins:
     """The best point per rate bin."""
 
-    def __init__(self, span=_BIN_SPAN, ratio: float = BIN_RATIO) -> None:
+    def __init__(self, span=_BIN_SPAN, ratio: float = BIN_RATIO,
+                 fine: tuple[float, float] | None = None) -> None:
+        """Bins of ``ratio`` over ``span``; ``fine=(below, fine_ratio)`` makes the bins under
+        ``below`` finer (from ``below`` down, so the coarse bins keep their edges)."""
         lo, hi = span
-        n = math.ceil(math.log(hi / lo) / math.log(ratio))
-        self.edges = lo * ratio ** np.arange(n + 1)
-        self.best: list[Point | None] = [None] * n
+        cut = lo if fine is None else min(max(fine[0], lo), hi)
+        n = math.ceil(math.log(hi / cut) / math.log(ratio))
+        coarse = cut * ratio ** np.arange(n + 1)
+        if cut > lo:
+            m = math.ceil(math.log(cut / lo) / math.log(fine[1]))
+            coarse = np.concatenate([cut / fine[1] ** np.arange(m, 0, -1), coarse])
+        self.edges = coarse
+        self.best: list[Point | None] = [None] * (len(coarse) - 1)
+
+    def children(self, j: int) -> int:
+        """Children per round of bin ``j``'s best point: 2 per BIN_RATIO of rate, at least 1, so
+        that finer bins keep more best points without more children per unit of log-rate."""
+        width = math.log(self.edges[j + 1] / self.edges[j]) / math.log(BIN_RATIO)
+        return max(1, round(CHILDREN_PER_BIN * width))
 
     def index(self, rate: float) -> int:
         """The bin of ``rate`` (-1 outside the bins)."""
@@ -138,7 +161,7 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
     scale_dims = [s * len(space.family.dims) + space.family.scale for s in range(space.n_sets)]
     n0 = n_sobol if n_sobol is not None else 2 ** math.ceil(math.log2(max(8, 12 * dim)))
     start = qmc.Sobol(d=dim, scramble=True, seed=rng).random(n0) if n0 else np.zeros((0, dim))
-    bins = RateBins()
+    bins = RateBins(fine=(FINE_BELOW, FINE_RATIO))
     points: list[Point] = []
     result = SearchResult(points)
 
@@ -190,8 +213,8 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
         hi_j = bins.index(window[1])
         hi_j = len(bins.best) - 1 if hi_j < 0 else hi_j
         occ = [(j, p) for j, p in occ if lo_j - 1 <= j <= hi_j + 1] or occ
-        for _, parent in occ:
-            for _ in range(2):
+        for j, parent in occ:
+            for _ in range(bins.children(j)):
                 children.append(np.clip(parent.u + step * rng.standard_normal(dim), 0.0, 1.0))
         filled = {j for j, _ in occ}
         for j in range(lo_j, hi_j + 1):

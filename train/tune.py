@@ -100,6 +100,8 @@ CANDIDATE_SLACK = 1.03
 VALIDATION_EPISODES = 200
 #: The per-degree-class search works on rates within this factor of ``degree_rate``.
 DEGREE_SPAN = 1.5
+#: The convergence test: doubling the budget lowers the envelope by at most this at every rate.
+CONVERGED = 0.02
 #: How many spaces (the lowest at ``degree_rate``) get one parameter set per degree class.
 DEGREE_SPACES = 3
 #: Rates of the summary table.
@@ -428,6 +430,14 @@ def _families_at(points: list[Point], rate: float, k: int) -> list[str]:
     return [label for _, label in sorted(scores)[:k]]
 
 
+def _convergence_line(c: dict) -> str:
+    over = [f"{row['rate']:.3g}" for row in c["table"] if row["lowering"] > CONVERGED]
+    return (f"convergence: doubling the rounds lowers the envelope by at most "
+            f"{100 * c['max_lowering']:.2f} % (at {c['at_rate']:.3g} /s) over "
+            f"[{RATE_RANGE[0]}, {RATE_RANGE[1]}] /s; by more than {100 * CONVERGED:g} % at "
+            + (", ".join(over) + " /s" if over else "no rate"))  # fmt: skip
+
+
 def convergence(half: list[Point], full: list[Point], n: int = 64) -> dict:
     """How much the doubled budget lowers the envelope, at n log-spaced rates over
     RATE_RANGE: the largest relative lowering and where."""
@@ -720,6 +730,11 @@ def main(argv=None) -> dict:
     """Tune the front (or, with ``--target-rate``, one rate) of the CLI arguments; its data."""
     ap = build_parser()
     args = ap.parse_args(argv)
+    for flag in ("episodes", "heldout_episodes"):
+        if getattr(args, flag) < 1:
+            # Checked before the search: a bad count found after it would lose the whole run.
+            ap.error(f"--{flag.replace('_', '-')}: needs 1 or more episodes, got "
+                     f"{getattr(args, flag)}")  # fmt: skip
     env_kwargs = env_kwargs_from_args(args)
     if args.target_rate is not None:
         return _main_rate(args, env_kwargs)
@@ -745,16 +760,15 @@ def main(argv=None) -> dict:
     _log(f"tuning: {tuned['points_evaluated']} points x {args.episodes} episodes in "
          f"{tuned['seconds']:.0f} s; evaluating the front on {args.heldout_episodes} held-out "
          "episodes")  # fmt: skip
+    if "convergence" in tuned:
+        _log(_convergence_line(tuned["convergence"]))
     data = heldout(env_kwargs, tuned, episodes=args.heldout_episodes, threads=args.threads)
     data["seconds_total"] = time.perf_counter() - t0
     data["command"] = "python -m train.tune " + " ".join(argv if argv is not None else
                                                          sys.argv[1:])  # fmt: skip
     print(format_front(data))
     if "convergence" in data:
-        c = data["convergence"]
-        print(f"\nconvergence: doubling the rounds lowers the envelope by at most "
-              f"{100 * c['max_lowering']:.2f} % (at {c['at_rate']:.3g} /s) over "
-              f"[{RATE_RANGE[0]}, {RATE_RANGE[1]}] /s")  # fmt: skip
+        print("\n" + _convergence_line(data["convergence"]))
     if data["gaps"]:
         print(f"\nwarning: front gaps over 10 % in rate: {data['gaps']}")
     for hit in data["bound_hits"]:
