@@ -82,12 +82,12 @@ class RateBins:
         lo, hi = span
         cut = lo if fine is None else min(max(fine[0], lo), hi)
         n = math.ceil(math.log(hi / cut) / math.log(ratio))
-        coarse = cut * ratio ** np.arange(n + 1)
+        edges = cut * ratio ** np.arange(n + 1)
         if cut > lo:
             m = math.ceil(math.log(cut / lo) / math.log(fine[1]))
-            coarse = np.concatenate([cut / fine[1] ** np.arange(m, 0, -1), coarse])
-        self.edges = coarse
-        self.best: list[Point | None] = [None] * (len(coarse) - 1)
+            edges = np.concatenate([cut / fine[1] ** np.arange(m, 0, -1), edges])
+        self.edges = edges
+        self.best: list[Point | None] = [None] * (len(edges) - 1)
 
     def children(self, j: int) -> int:
         """Children per round of bin ``j``'s best point: 2 per BIN_RATIO of rate, at least 1, so
