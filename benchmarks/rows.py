@@ -621,8 +621,8 @@ def row_compile(s: Settings) -> RowResult:
         "navenv.simulate(paper(), Event(0.4), x0, 0.01) (which compiles or loads "
         "navenv._kernel.advance_one, the one-copy entry point). The cold run points "
         "NUMBA_CACHE_DIR at an empty temporary folder; wall time on a shared machine, CPU "
-        "time beside it. The threaded kernel (advance_parallel, threads > 1) and the batched "
-        "one (advance_many) compile separately on their first use."
+        "time beside it. The batched kernel (advance_many, which threads > 1 runs in Python "
+        "threads) compiles separately on its first use."
     )
     return res
 

@@ -1,7 +1,7 @@
 """Say, at once, that a one-off compile is coming (a cold numba cache), through the ``navenv``
 logger.
 
-The compiled kernels (``_kernel.py``, ``_env_kernel.py``) take a minute or two to compile the first
+The compiled kernels (``_kernel.py``, ``_env_kernel.py``) take about a minute to compile the first
 time and load from numba's disk cache in about a second afterwards. A silent terminal for minutes
 looks like a hang, so the package checks the cache when it is imported (standard library only:
 it runs before numba is imported) and logs one INFO line when the kernels will compile. The
@@ -66,8 +66,8 @@ def cold_message() -> str | None:
         return None
     where = cache_dirs(here / cold[0])[0]
     return (
-        f"navenv: compiling the simulation kernels ({', '.join(cold)}): a one-off of a minute "
-        f"or two (1-3 min of CPU, longer on a busy machine). They are "
+        f"navenv: compiling the simulation kernels ({', '.join(cold)}): a one-off of about a "
+        f"minute (1-2.5 min of CPU, longer on a busy machine). They are "
         f"cached in {where}; later runs load them in about a second."
     )
 

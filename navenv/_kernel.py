@@ -41,8 +41,6 @@ if _PURE:
     def jit(**_kw):
         return lambda f: f
 
-    prange = range
-
     def _step_at(address):  # the plain build never calls a generated step
         return None
 
@@ -65,9 +63,14 @@ if _PURE:
 
 else:
     import numba
-    from numba import prange, types
+    from numba import types
     from numba.core import cgutils
     from numba.extending import intrinsic
+
+    from navenv import _numba_inline
+
+    # Before anything here compiles: numba's inliner copies a callee's IR in quadratic time.
+    _numba_inline.apply()
 
     def jit(**kw):
         return numba.njit(cache=True, **kw)
@@ -1722,11 +1725,12 @@ def _advance_chunk(b0, nb, nsub, dt, state, force, net, dims, terms, trig, lapno
                     rec[k + 1, r, b] = X[r, b]
 
 
-advance_chunk = jit()(_advance_chunk)
-# The same function inlined into ``advance_one``: there b0 = 0 and nb = 1 are constants, so every
-# loop over copies folds away (the plain call would run each of those loops' runtime checks once
-# per substep).
-_advance_one = jit(inline="always")(_advance_chunk)
+# Inlined into both entry points. In ``advance_one`` b0 = 0 and nb = 1 are constants, so every
+# loop over copies folds away (a call would run each of those loops' runtime checks once per
+# substep). In ``advance_many`` inlining costs nothing at run time and saves a compile: a called
+# ``advance_chunk`` would be a library of its own, optimised and turned into machine code once for
+# itself and again inside ``advance_many``'s (about 12 s of CPU, a tenth of the cold compile).
+_advance_inlined = jit(inline="always")(_advance_chunk)
 
 
 @jit()
@@ -1806,7 +1810,7 @@ def _borrow_net(net):
         _borrowed(net.c_val), _borrowed(net.plant_rows))
 
 
-@jit()
+@jit(nogil=True)
 def advance_one(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel,
                 fast_addr, fast_on, callback):
     """``advance`` for one copy (X has one column)."""
@@ -1814,11 +1818,11 @@ def advance_one(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, o
                                                             channel)
     net = _borrow_net(net)
     scratch, steps = _setup(state.X, state.Q, dims, fast_addr, fast_on)
-    _advance_one(0, 1, nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out,
-                 channel, scratch, steps, callback)
+    _advance_inlined(0, 1, nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out,
+                     channel, scratch, steps, callback)
 
 
-@jit()
+@jit(nogil=True)
 def advance_many(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel,
                  fast_addr, fast_on, callback):
     """``advance`` for any number of copies."""
@@ -1828,57 +1832,5 @@ def advance_many(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, 
     if fast_on == 1 and state.X.shape[1] != 1:
         fast_on = 0
     scratch, steps = _setup(state.X, state.Q, dims, fast_addr, fast_on)
-    advance_chunk(0, state.X.shape[1], nsub, dt, state, force, net, dims, terms, trig, lapnorm,
-                  xmax, out, channel, scratch, steps, callback)
-
-
-@jit(parallel=True)
-def advance_parallel(nchunks, nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out,
-                     channel, fast_addr, fast_on):
-    """``advance_many`` over ``nchunks`` contiguous groups of copies in parallel threads.
-
-    Each thread works on contiguous copies of its columns (starting at column 0, which keeps
-    the inner loops vectorised) and writes them back. Copies are independent, so every copy
-    gets exactly the numbers of a serial run. Event recording is not supported here (pass
-    ``ev`` with zero rows)."""
-    X, H, Q, kstep, status = state
-    bcount, acc, acc_agent, rec, ev, ev_count = out
-    chan, CF, CI = channel
-    B = X.shape[1]
-    size = (B + nchunks - 1) // nchunks
-    for c in prange(nchunks):
-        b0 = c * size
-        b1 = min(B, b0 + size)
-        if b1 > b0:
-            Xc = np.ascontiguousarray(X[:, b0:b1])
-            Hc = np.ascontiguousarray(H[:, b0:b1])
-            Qc = np.ascontiguousarray(Q[:, b0:b1])
-            kc = kstep[b0:b1].copy()
-            sc = status[b0:b1].copy()
-            fc = np.ascontiguousarray(force[:, b0:b1])
-            bc = np.ascontiguousarray(bcount[:, b0:b1])
-            ac = np.ascontiguousarray(acc[:, b0:b1])
-            aac = np.ascontiguousarray(acc_agent[:, b0:b1])
-            cfc = np.ascontiguousarray(CF[:, b0:b1])
-            cic = np.ascontiguousarray(CI[:, b0:b1])
-            if rec.shape[0] > 0:
-                rc = np.ascontiguousarray(rec[:, :, b0:b1])
-            else:
-                rc = np.zeros((0, X.shape[0], b1 - b0))
-            # A one-copy block too: the one-copy entry point would be one more compile, for
-            # the same numbers. Plain tuples, as the serial calls pass: one compile of it.
-            advance_many(nsub, dt, (Xc, Hc, Qc, kc, sc), fc, net, dims, terms, trig, lapnorm,
-                         xmax, (bc, ac, aac, rc, ev, ev_count), (chan, cfc, cic), fast_addr,
-                         2 if fast_on == 2 else 0, None)
-            X[:, b0:b1] = Xc
-            H[:, b0:b1] = Hc
-            Q[:, b0:b1] = Qc
-            kstep[b0:b1] = kc
-            status[b0:b1] = sc
-            bcount[:, b0:b1] = bc
-            acc[:, b0:b1] = ac
-            acc_agent[:, b0:b1] = aac
-            CF[:, b0:b1] = cfc
-            CI[:, b0:b1] = cic
-            if rec.shape[0] > 0:
-                rec[:, :, b0:b1] = rc
+    _advance_inlined(0, state.X.shape[1], nsub, dt, state, force, net, dims, terms, trig,
+                     lapnorm, xmax, out, channel, scratch, steps, callback)

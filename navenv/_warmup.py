@@ -26,8 +26,8 @@ PARTS = ("one", "batch")
 
 def compile_part(part: str) -> None:
     """Compile (or load) one part of :data:`PARTS`: ``"one"`` the single-copy step, simulate,
-    the env's step with and without a channel, and the batched generated step; ``"batch"``
-    the threaded kernel over copies."""
+    the env's step with and without a channel; ``"batch"`` the kernel over copies and its
+    generated step."""
     import navenv
     from navenv import _codegen, triggers
     from navenv.simulator import advance, initial_state, set_trigger
@@ -40,15 +40,16 @@ def compile_part(part: str) -> None:
             env = navenv.parallel_env(max_cycles=2, channel=channel)
             env.reset(seed=0)
             env.step({a: 0.0 for a in env.agents})
-        # The vector env's generated step (a C callback of its own) here, not with the kernel
-        # over copies: so the two processes take about as long (100 + 30 s against 160 s).
-        _codegen.step_function(net, force=True, batched=True)
     elif part == "batch":
+        # The vector env's generated step (a C callback of its own) with the kernel over
+        # copies: so the two processes take about as long (about 65 + 30 s against 95 s of
+        # CPU, 2026-12-24).
+        _codegen.step_function(net, force=True, batched=True)
         trig = triggers.Event(0.4)
         unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)
         st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
         set_trigger(st, trig, 4)
-        advance(net, st, 2, 1e-3, trig, threads=2)  # parallel over copies
+        advance(net, st, 2, 1e-3, trig, threads=2)  # threads over copies: the same entry point
     else:
         raise ValueError(f"part: {part!r} is not one of {PARTS}")
 

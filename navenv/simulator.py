@@ -7,6 +7,7 @@ layout of ``navenv._kernel``); ``simulate`` and the environment both advance it 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -197,6 +198,53 @@ class Counters:
         )
 
 
+# The worker threads of threaded calls, made on first use: [pool, its size, the process's id]
+# (a forked child inherits the pool object without its threads, so it makes its own).
+_POOL: list = [None, 0, 0]
+
+
+def _advance_threads(nchunks: int, args: tuple) -> None:
+    """``advance_many`` over ``nchunks`` contiguous groups of copies, in threads side by side.
+
+    The batch entry point releases the GIL, so plain threads run it in parallel. Each group
+    works on contiguous copies of its columns (each starting at column 0, which keeps the
+    kernel's inner loops vectorised), written back afterwards; copies are independent, so
+    every copy gets exactly the numbers of a serial call. Threads here rather than a numba
+    ``parallel=True`` entry point: that one was the largest single compile of the kernel (46 s
+    of CPU, 2026-12-24), for a loop of a few iterations that Python runs as fast."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel, fast_addr, \
+        fast_on = args
+    bcount, acc, acc_agent, rec, ev, _ = out  # ev: zero rows (no recording in threads)
+    chan, CF, CI = channel
+    B = state[0].shape[1]
+    size = -(-B // nchunks)
+    groups = [(b0, min(B, b0 + size)) for b0 in range(0, B, size)]
+    with_rec = rec.shape[0] > 0
+    columns = (*state, force, bcount, acc, acc_agent, CF, CI, *((rec,) if with_rec else ()))
+
+    def run(b0, b1):
+        X, H, Q, kstep, status, f, bc, ac, aac, cf, ci, *r = (
+            np.ascontiguousarray(a[..., b0:b1]) for a in columns)
+        rc = r[0] if with_rec else np.zeros((0, X.shape[0], b1 - b0))
+        # The one-copy generated step reads one column: a group gets the batched one or none.
+        _build.compiled.advance_many(
+            nsub, dt, (X, H, Q, kstep, status), f, net, dims, terms, trig, lapnorm, xmax,
+            (bc, ac, aac, rc, ev, np.zeros(1, dtype=np.int64)),
+            (chan, cf, ci), fast_addr, 2 if fast_on == 2 else 0, None)
+        return (X, H, Q, kstep, status, f, bc, ac, aac, cf, ci, *((rc,) if with_rec else ()))
+
+    if _POOL[1] < len(groups) or _POOL[2] != os.getpid():
+        _POOL[:] = [ThreadPoolExecutor(len(groups), thread_name_prefix="navenv-advance"),
+                    len(groups), os.getpid()]
+    results = list(_POOL[0].map(lambda g: run(*g), groups))
+    for (b0, b1), parts in zip(groups, results, strict=True):
+        for a, part in zip(columns, parts, strict=True):
+            if a is not force:
+                a[..., b0:b1] = part
+
+
 def advance(
     network: Network,
     state: BatchState,
@@ -283,7 +331,7 @@ def advance(
         if cb is not None:
             _build.pure.advance(*args, cb)
         elif threads > 1 and B > 1 and cap == 0:
-            _build.compiled.advance_parallel(min(threads, B), *args)
+            _advance_threads(min(threads, B), args)
         elif B == 1:  # two entry points, so that a run compiles only the one it uses
             _build.compiled.advance_one(*args, None)
         else:

@@ -204,6 +204,26 @@ def _batch(net, trigger, x0s, nsub, threads=1):
     return st, c
 
 
+@pytest.mark.parametrize("threads", [2, 3, 7, 9])
+def test_threads_split_the_copies_into_groups_with_the_serial_numbers(threads):
+    # 7 copies in groups of 4+3, 3+3+1, 1 x 7 and (more threads than copies) 1 x 7, recorded:
+    # every group's columns, its recording included, are written back where they belong.
+    net = paper()
+    rng = np.random.default_rng(9)
+    x0 = rng.uniform(-5, 5, (7, 4, 1))
+    unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(7)])
+    trigger = T.Combined(0.05, 0.3, 0.5, 0.1)
+    runs = []
+    for th in (1, threads):
+        st = initial_state(net, x0, unc, trigger.params(net.N).size)
+        set_trigger(st, trigger, net.N)
+        c, rec, _ = advance(net, st, 1500, 1e-3, trigger, record=True, threads=th)
+        runs.append((st.X, st.H, st.Q, st.kstep, st.status, c.bcount, c.acc, c.acc_agent, rec))
+    assert runs[0][5].sum() > 7 * 4  # the copies broadcast
+    for serial, threaded in zip(*runs, strict=True):
+        np.testing.assert_array_equal(serial, threaded)
+
+
 @pytest.mark.parametrize("trigger", [T.Event(0.2), T.Centralized(0.2), T.Periodic(0.3)])
 def test_batch_equals_single_bit_for_bit(trigger):
     net = paper()
