@@ -25,7 +25,9 @@ import os
 
 __all__ = ["active", "apply"]
 
-_MEMOS: list[dict] = []  # one memo per inline_ir call in progress (innermost last)
+# One (memo, ids of the blocks copied with it) per inline_ir call in progress, innermost last.
+# A plain list, not per thread: numba compiles under its global compiler lock.
+_MEMOS: list[tuple[dict, set]] = []
 
 
 class _SharedMemoCopy:
@@ -40,7 +42,12 @@ class _SharedMemoCopy:
 
     def deepcopy(self, x, memo=None):
         if memo is None and _MEMOS and isinstance(x, self._block_type):
-            memo = _MEMOS[-1]
+            shared, seen = _MEMOS[-1]
+            # A block copied twice in one call must give two copies (numba mutates one and
+            # keeps the other): the second time, numba's own fresh memo.
+            if id(x) not in seen:
+                seen.add(id(x))
+                memo = shared
         return copy.deepcopy(x, memo)
 
 
@@ -76,7 +83,7 @@ def apply() -> bool:
         # One memo for both copies the call makes: the second copies the first's objects,
         # which are not keys of the memo (the memo keeps the originals alive, so no id is
         # reused), so it copies them anew, as with a memo of its own.
-        _MEMOS.append({})
+        _MEMOS.append(({}, set()))
         try:
             return inline_ir(self, *args, **kwargs)
         finally:

@@ -42,8 +42,8 @@ def compile_part(part: str) -> None:
             env.step({a: 0.0 for a in env.agents})
     elif part == "batch":
         # The vector env's generated step (a C callback of its own) with the kernel over
-        # copies: so the two processes take about as long (about 65 + 30 s against 95 s of
-        # CPU, 2026-12-24).
+        # copies: so the two processes take about as long (the batch path about 65 s of CPU
+        # and this step 14 s, against about 80 s for the one-copy part; 2026-12-24).
         _codegen.step_function(net, force=True, batched=True)
         trig = triggers.Event(0.4)
         unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)

@@ -214,6 +214,8 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
     of CPU, 2026-12-24), for a loop of a few iterations that Python runs as fast."""
     from concurrent.futures import ThreadPoolExecutor
 
+    import numba
+
     nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel, fast_addr, \
         fast_on = args
     bcount, acc, acc_agent, rec, ev, _ = out  # ev: zero rows (no recording in threads)
@@ -225,8 +227,10 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
     columns = (*state, force, bcount, acc, acc_agent, CF, CI, *((rec,) if with_rec else ()))
 
     def run(b0, b1):
+        # Copies always (a contiguous slice would be a view): a call that raises or is
+        # interrupted changes nothing, as the serial kernel's all-or-nothing call did.
         X, H, Q, kstep, status, f, bc, ac, aac, cf, ci, *r = (
-            np.ascontiguousarray(a[..., b0:b1]) for a in columns)
+            np.array(a[..., b0:b1], order="C") for a in columns)
         rc = r[0] if with_rec else np.zeros((0, X.shape[0], b1 - b0))
         # The one-copy generated step reads one column: a group gets the batched one or none.
         _build.compiled.advance_many(
@@ -235,9 +239,12 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
             (chan, cf, ci), fast_addr, 2 if fast_on == 2 else 0, None)
         return (X, H, Q, kstep, status, f, bc, ac, aac, cf, ci, *((rc,) if with_rec else ()))
 
-    if _POOL[1] < len(groups) or _POOL[2] != os.getpid():
-        _POOL[:] = [ThreadPoolExecutor(len(groups), thread_name_prefix="navenv-advance"),
-                    len(groups), os.getpid()]
+    # At most numba's thread count at once (the cores, or NUMBA_NUM_THREADS), as numba's own
+    # pool ran the groups; more groups than workers queue, with the same numbers.
+    workers = max(1, min(len(groups), numba.config.NUMBA_NUM_THREADS))
+    if _POOL[1] < workers or _POOL[2] != os.getpid():
+        _POOL[:] = [ThreadPoolExecutor(workers, thread_name_prefix="navenv-advance"), workers,
+                    os.getpid()]
     results = list(_POOL[0].map(lambda g: run(*g), groups))
     for (b0, b1), parts in zip(groups, results, strict=True):
         for a, part in zip(columns, parts, strict=True):

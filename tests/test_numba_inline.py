@@ -86,3 +86,22 @@ def test_the_inlined_code_computes_what_python_does(monkeypatch, x):
         return callee(v)
 
     assert caller(x) == ns["callee"](x)
+
+
+def test_blocks_of_one_inline_share_one_copied_scope_and_a_block_copied_twice_gives_two():
+    loc = ir.Loc("f", 1)
+    scope = ir.Scope(None, loc)
+    blocks = []
+    for k in range(2):
+        block = ir.Block(scope, loc)
+        block.append(ir.Assign(ir.Const(k, loc), scope.define(f"x{k}", loc), loc))
+        blocks.append(block)
+    shim = ic.copy
+    _numba_inline._MEMOS.append(({}, set()))
+    try:
+        first, second, again = (shim.deepcopy(b) for b in (blocks[0], blocks[1], blocks[0]))
+    finally:
+        _numba_inline._MEMOS.pop()
+    assert first.scope is second.scope and first.scope is not scope  # one copy, shared
+    assert again is not first and again.scope is not first.scope  # numba's own fresh copy
+    assert shim.deepcopy(blocks[0]).scope is not first.scope  # outside a call: numba's own
