@@ -198,6 +198,11 @@ class Counters:
         )
 
 
+#: Copy-substeps below which a call with ``threads > 1`` runs serially (the same numbers): a
+#: smaller call takes less time than handing it to threads (an env step of 16 copies ran at
+#: half the serial speed in threads, 2026-12-24).
+THREADS_MIN_WORK = 8192
+
 # The worker threads of threaded calls, made on first use: [pool, its size, the process's id]
 # (a forked child inherits the pool object without its threads, so it makes its own).
 _POOL: list = [None, 0, 0]
@@ -242,10 +247,15 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
     # At most numba's thread count at once (the cores, or NUMBA_NUM_THREADS), as numba's own
     # pool ran the groups; more groups than workers queue, with the same numbers.
     workers = max(1, min(len(groups), numba.config.NUMBA_NUM_THREADS))
-    if _POOL[1] < workers or _POOL[2] != os.getpid():
-        _POOL[:] = [ThreadPoolExecutor(workers, thread_name_prefix="navenv-advance"), workers,
-                    os.getpid()]
-    results = list(_POOL[0].map(lambda g: run(*g), groups))
+    if workers == 1:
+        results = [run(*g) for g in groups]
+    else:
+        # The calling thread runs the first group itself: one hand-off fewer per call.
+        if _POOL[1] < workers - 1 or _POOL[2] != os.getpid():
+            _POOL[:] = [ThreadPoolExecutor(workers - 1, thread_name_prefix="navenv-advance"),
+                        workers - 1, os.getpid()]
+        rest = [_POOL[0].submit(run, *g) for g in groups[1:]]
+        results = [run(*groups[0])] + [f.result() for f in rest]
     for (b0, b1), parts in zip(groups, results, strict=True):
         for a, part in zip(columns, parts, strict=True):
             if a is not force:
@@ -337,7 +347,7 @@ def advance(
         )  # fmt: skip
         if cb is not None:
             _build.pure.advance(*args, cb)
-        elif threads > 1 and B > 1 and cap == 0:
+        elif threads > 1 and B > 1 and cap == 0 and B * nsub >= THREADS_MIN_WORK:
             _advance_threads(min(threads, B), args)
         elif B == 1:  # two entry points, so that a run compiles only the one it uses
             _build.compiled.advance_one(*args, None)
