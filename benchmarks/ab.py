@@ -13,7 +13,12 @@ hits both sides. Printed: every pair and the median of each side.
   paper scenario for 10 s with Never and Event(0.4) in runs/s, and 200 steps of a one-copy
   ``NCSCore`` (threshold 0.4) in steps/s, best of 8 per process after the same one-off compile;
 - ``--compile``: the cold compile of ``simulate`` and an env step (``benchmarks.compile_times
-  --what all``'s measurement) with empty numba and step caches, in seconds of CPU.
+  --what all``'s measurement) with empty numba and step caches, in seconds of CPU;
+- ``--threads``: small calls with threads, what an env step of B copies runs (50 substeps,
+  B = 16 to 1024, one and two threads), in copy-substeps/s;
+- ``--digests``: sha256 of results (``simulate``, batched runs of four triggers with 1-3
+  threads and recorded, the env with and without a lossy channel with acknowledgements), one
+  process per tree: each printed as the same or DIFFERENT.
 
 The measuring code is passed to each process as text, so it runs alike in a tree that does not
 have this file.
@@ -91,6 +96,76 @@ out["env step, one copy (steps/s)"] = 200 / best
 print(json.dumps(out))
 """
 
+_THREADS = r"""
+import json, time
+import numpy as np
+import navenv.simulator as S
+from navenv import triggers as T
+from navenv.scenarios import paper
+
+S.THREADS_MIN_WORK = 0  # where the tree has the serial fallback, time the threads anyway
+net, trig, out = paper(), T.Event(0.3), {}
+for B in (16, 64, 256, 1024):
+    x0 = np.random.default_rng(0).uniform(-5, 5, (B, 4, 1))
+    unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
+    st = S.initial_state(net, x0, unc, trig.params(4).size)
+    S.set_trigger(st, trig, 4)
+    for threads in (1, 2):
+        for _ in range(5):
+            S.advance(net, st, 50, 1e-3, trig, threads=threads)
+        best = float("inf")
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(20):
+                S.advance(net, st, 50, 1e-3, trig, threads=threads)
+            best = min(best, time.perf_counter() - t0)
+        out[f"B = {B}, 50 substeps a call, {threads} thread(s) (copy-substeps/s)"] = (
+            20 * B * 50 / best)
+print(json.dumps(out))
+"""
+
+_DIGESTS = r"""
+import hashlib, json
+import numpy as np
+import navenv
+from navenv import triggers as T
+from navenv.env_core import NCSCore
+from navenv.scenarios import paper
+from navenv.simulator import advance, initial_state, set_trigger
+
+def digest(arrays):
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+out = {}
+traj = navenv.simulate(paper(), T.Event(0.2), np.linspace(-3, 3, 4), 3.0, seed=7)
+out["simulate"] = digest([traj.t, traj.navigator.x, traj.real.x, traj.real.y])
+net, B = paper(), 7
+x0 = np.random.default_rng(5).uniform(-5, 5, (B, 4, 1))
+unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
+for trig in (T.Event(0.2), T.Centralized(0.2), T.Periodic(0.3), T.Combined(0.01, 0.2, 0.5, 0.03)):
+    for threads, record in ((1, False), (2, False), (3, False), (2, True)):
+        st = initial_state(net, x0, unc, trig.params(4).size)
+        set_trigger(st, trig, 4)
+        c, rec, _ = advance(net, st, 3000, 1e-3, trig, force=np.ones((4, B), bool),
+                            threads=threads, record=record)
+        out[f"{type(trig).__name__} batch, {threads} thread(s), record {record}"] = digest(
+            [st.X, st.H, st.Q, c.bcount, c.acc, c.acc_agent] + ([rec] if record else []))
+for channel in (None, "delay:0.05+bernoulli:0.3+acks"):
+    for threads in (1, 2):
+        core = NCSCore(6, autoreset=True, action_mode="threshold", threads=threads,
+                       channel=channel)
+        core.reset(seed=11)
+        rng, parts = np.random.default_rng(3), []
+        for _ in range(60):
+            o, r, *_ = core.step(rng.uniform(0.01, 0.5, (6, core.N)))
+            parts += [o, r]
+        out[f"env, channel {channel}, {threads} thread(s)"] = digest(parts)
+print(json.dumps(out))
+"""
+
 _COMPILE = r"""
 import json, time
 import numpy as np
@@ -127,9 +202,16 @@ def main(argv=None) -> dict:
     what.add_argument(
         "--one", action="store_true", help="measure one copy instead: simulate and an env step"
     )
+    what.add_argument("--threads", action="store_true",
+                      help="measure small threaded calls instead (one env step's 50 substeps)")
+    what.add_argument("--digests", action="store_true",
+                      help="compare results bit for bit instead (sha256, one process each)")
     args = ap.parse_args(argv)
+    if args.digests:
+        args.pairs = 1
     here = Path(__file__).resolve().parents[1]
-    code = _COMPILE if args.compile else _ONE if args.one else _CORE
+    code = (_COMPILE if args.compile else _ONE if args.one else _THREADS if args.threads
+            else _DIGESTS if args.digests else _CORE)
     sides: dict[str, list[dict]] = {"base": [], "this tree": []}
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "base"
@@ -138,9 +220,10 @@ def main(argv=None) -> dict:
         try:
             print(f"benchmarks.ab: {args.base} in {base}; each measurement runs in a fresh "
                   "process of each tree in turn"
-                  + ("" if args.compile else " (first, the one-off compile of both trees: "
-                     "1-3 min)"), flush=True)  # fmt: skip
-            if not args.compile:
+                  + ("" if args.compile or args.digests
+                     else " (first, the one-off compile of both trees: 1-3 min)"),
+                  flush=True)  # fmt: skip
+            if not (args.compile or args.digests):
                 # Compile both once, outside the timings, the generated steps included: they
                 # are cached per kernel source, and a tree whose steps are not cached yet would
                 # run the generic kernel until compiling them pays (5x slower here).
@@ -153,6 +236,11 @@ def main(argv=None) -> dict:
         finally:
             subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(base)],
                            check=False, capture_output=True)  # fmt: skip
+    if args.digests:
+        same = {k: sides["base"][0][k] == sides["this tree"][0].get(k) for k in sides["base"][0]}
+        for k, eq in same.items():
+            print(f"{k}: {'the same' if eq else 'DIFFERENT'}")
+        return same
     medians = {side: {key: statistics.median(r[key] for r in rows) for key in rows[0]}
                for side, rows in sides.items()}  # fmt: skip
     for key in medians["base"]:

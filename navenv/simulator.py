@@ -216,7 +216,8 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
     kernel's inner loops vectorised), written back afterwards; copies are independent, so
     every copy gets exactly the numbers of a serial call. Threads here rather than a numba
     ``parallel=True`` entry point: that one was the largest single compile of the kernel (46 s
-    of CPU, 2026-12-24), for a loop of a few iterations that Python runs as fast."""
+    of CPU, 2026-12-24). The price is about 0.2 ms a call (the hand-off and numba's argument
+    dispatch per group), hence :data:`THREADS_MIN_WORK`."""
     from concurrent.futures import ThreadPoolExecutor
 
     import numba
@@ -229,7 +230,8 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
     size = -(-B // nchunks)
     groups = [(b0, min(B, b0 + size)) for b0 in range(0, B, size)]
     with_rec = rec.shape[0] > 0
-    columns = (*state, force, bcount, acc, acc_agent, CF, CI, *((rec,) if with_rec else ()))
+    written = (*state, bcount, acc, acc_agent, CF, CI, *((rec,) if with_rec else ()))
+    columns = (*state, force, *written[5:])  # force is read only
 
     def run(b0, b1):
         # Copies always (a contiguous slice would be a view): a call that raises or is
@@ -242,7 +244,7 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
             nsub, dt, (X, H, Q, kstep, status), f, net, dims, terms, trig, lapnorm, xmax,
             (bc, ac, aac, rc, ev, np.zeros(1, dtype=np.int64)),
             (chan, cf, ci), fast_addr, 2 if fast_on == 2 else 0, None)
-        return (X, H, Q, kstep, status, f, bc, ac, aac, cf, ci, *((rc,) if with_rec else ()))
+        return (X, H, Q, kstep, status, bc, ac, aac, cf, ci, *((rc,) if with_rec else ()))
 
     # At most numba's thread count at once (the cores, or NUMBA_NUM_THREADS), as numba's own
     # pool ran the groups; more groups than workers queue, with the same numbers.
@@ -257,9 +259,8 @@ def _advance_threads(nchunks: int, args: tuple) -> None:
         rest = [_POOL[0].submit(run, *g) for g in groups[1:]]
         results = [run(*groups[0])] + [f.result() for f in rest]
     for (b0, b1), parts in zip(groups, results, strict=True):
-        for a, part in zip(columns, parts, strict=True):
-            if a is not force:
-                a[..., b0:b1] = part
+        for a, part in zip(written, parts, strict=True):
+            a[..., b0:b1] = part
 
 
 def advance(

@@ -205,7 +205,10 @@ def _batch(net, trigger, x0s, nsub, threads=1):
 
 
 @pytest.mark.parametrize("threads", [2, 3, 7, 9])
-def test_threads_split_the_copies_into_groups_with_the_serial_numbers(threads):
+def test_threads_split_the_copies_into_groups_with_the_serial_numbers(threads, monkeypatch):
+    import navenv.simulator as S
+
+    monkeypatch.setattr(S, "THREADS_MIN_WORK", 0)  # threads however small the call
     # 7 copies in groups of 4+3, 3+3+1, 1 x 7 and (more threads than copies) 1 x 7, recorded:
     # every group's columns, its recording included, are written back where they belong.
     net = paper()
