@@ -47,9 +47,55 @@ def test_worker_processes_give_the_serial_front(tiny_tune):
         pooled = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=0.7,
                          degree_rate=None, validation_episodes=4, threads=1, progress=None,
                          mapper=mapper)  # fmt: skip
-        assert mapper.calls == 2 and mapper._pool is not None  # the searches, the validation
+        # The searches, the envelope's spaces going on, the validation.
+        assert mapper.calls == 3 and mapper._pool is not None
     assert _key(pooled["front"]) == _key(tiny_tune["front"])
     assert _key(pooled["points"]) == _key(tiny_tune["points"])
+
+
+def _synthetic(params):
+    # A smooth stand-in for the batched evaluator: a lower threshold broadcasts more, and the
+    # other parameters move the error; two "episodes".
+    thr, other = params[:, 0, 0], params[:, 0, 1:].sum(axis=1)
+    rate = 0.2 / thr**0.7
+    err = thr * (1.0 + (np.log(other + 1e-3) + 1.0) ** 2)
+    return {k: np.stack([v, 1.01 * v], axis=1) for k, v in
+            (("broadcast_rate", rate), ("nav_ideal_error_mean", err), ("return_mean", -err))}
+
+
+def test_a_resumed_search_is_the_uninterrupted_one():
+    from train.search import search
+
+    space = Space(FAMILIES["decaying@native"], 4)
+    whole = search(space, _synthetic, rounds=6, seed=3)
+    part = search(space, _synthetic, rounds=3, seed=3)
+    again = search(space, _synthetic, rounds=6, seed=3, resume=part)
+    assert len(part.points) < len(whole.points)
+    assert _key(again.points) == _key(whole.points) and again.rounds == whole.rounds == 6
+    assert [p.round for p in again.points] == [p.round for p in whole.points]
+    assert _key(part.points) == _key(whole.points[:len(part.points)])  # part is not changed
+
+
+def test_the_envelope_spaces_go_on_and_the_doubled_run_nests(tiny_tune):
+    info = tiny_tune["info"]
+    held = TU.envelope_holders(tiny_tune["points"])
+    on = [lab for lab in SPACES if "envelope_rounds" in info[lab]]
+    assert on and on == [lab for lab in SPACES if lab in held]
+    base = {lab: info[lab]["rounds"] // (TU.ENVELOPE_ROUNDS if lab in on else 1)
+            for lab in SPACES}  # fmt: skip
+    assert all(info[lab]["rounds"] == TU.ENVELOPE_ROUNDS * base[lab] for lab in on)
+    off = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=0.7, degree_rate=None,
+                  validation_episodes=4, threads=1, progress=None, envelope_rounds=1)
+    assert [off["info"][lab]["rounds"] for lab in SPACES] == [base[lab] for lab in SPACES]
+    doubled = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=0.7,
+                      degree_rate=None, validation_episodes=4, threads=1, progress=None,
+                      check_convergence=True)  # fmt: skip
+    # The doubled run's first half is the default run, point for point.
+    half = [p for p in doubled["points"] if p.round <= info[p.label]["rounds"]]
+    assert _key(half) == _key(tiny_tune["points"])
+    assert len(doubled["points"]) > len(half)
+    with pytest.raises(ValueError, match="--envelope-rounds"):
+        TU.tune(FAST, spaces=SPACES, episodes=4, envelope_rounds=0, progress=None)
 
 
 def _race_job(k: int, slack: float):

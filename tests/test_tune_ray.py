@@ -29,7 +29,9 @@ def test_tune_on_ray_equals_the_serial_run(tmp_path):
     serial = TU.tune(FAST, **KW)
     with RayMap(num_cpus=2, storage=tmp_path, name="t") as mapper:
         on_ray = TU.tune(FAST, mapper=mapper, **KW)
-        assert mapper.calls == 3  # the shared searches, the per-degree ones, the validation
+        # The shared searches, the envelope's spaces going on, the per-degree ones, the
+        # validation.
+        assert mapper.calls == 4
         with pytest.raises(RayMapError, match="_fail"):
             RayMap(storage=tmp_path, max_failures=0)(_fail, [1])
     assert serial["degree"] is not None and serial["degree"]["spaces"]

@@ -139,13 +139,17 @@ class SearchResult:
     snapshots: dict[int, list[Point]] = field(default_factory=dict)  # round -> bin-best points
     rounds: int = 0
     raced_out: int = 0  # children dropped after the race's first episodes
+    #: The random generator's state after the last round, from which ``search(resume=...)``
+    #: goes on exactly as an uninterrupted run would.
+    rng_state: dict | None = None
 
 
 def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: int = 0,
            init: np.ndarray | None = None, n_sobol: int | None = None, snapshot_at=(),
            screen: Callable[[np.ndarray], np.ndarray] | None = None,
            window: tuple[float, float] = RATE_RANGE, race: Race | None = None,
-           progress: Callable[[str], None] | None = None) -> SearchResult:
+           progress: Callable[[str], None] | None = None,
+           resume: SearchResult | None = None) -> SearchResult:
     """Search ``space`` (a :class:`train.families.Space`) for ``rounds`` rounds.
 
     ``evaluate(params (P, N, k)) -> {"broadcast_rate": (P, K), "nav_ideal_error_mean": (P, K),
@@ -153,17 +157,29 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
     Sobol sample. ``screen(params) -> rates (P,)`` on a few episodes, when given, drops points
     outside ``SCREEN_RANGE`` before the full evaluation. Only the bins that meet ``window`` get
     children and are steered into. ``race`` (:class:`Race`) evaluates the rounds' children on
-    fewer episodes first. Deterministic for a given seed."""
+    fewer episodes first. Deterministic for a given seed.
+
+    ``resume``: a result of this search (the same space, evaluator, seed and options) after
+    fewer rounds; the search goes on from its last round to ``rounds``, point for point as one
+    run of ``rounds`` rounds (``init``, ``n_sobol`` and ``seed`` are then not used)."""
     from scipy.stats import qmc
 
     rng = np.random.default_rng(seed)
     dim = space.dim
     scale_dims = [s * len(space.family.dims) + space.family.scale for s in range(space.n_sets)]
-    n0 = n_sobol if n_sobol is not None else 2 ** math.ceil(math.log2(max(8, 12 * dim)))
-    start = qmc.Sobol(d=dim, scramble=True, seed=rng).random(n0) if n0 else np.zeros((0, dim))
     bins = RateBins(fine=(FINE_BELOW, FINE_RATIO))
-    points: list[Point] = []
-    result = SearchResult(points)
+    if resume is not None:
+        points = list(resume.points)
+        result = SearchResult(points, dict(resume.snapshots), resume.rounds, resume.raced_out)
+        rng.bit_generator.state = resume.rng_state
+        for p in points:
+            bins.add(p)
+    else:
+        n0 = n_sobol if n_sobol is not None else 2 ** math.ceil(math.log2(max(8, 12 * dim)))
+        start = (qmc.Sobol(d=dim, scramble=True, seed=rng).random(n0) if n0
+                 else np.zeros((0, dim)))  # fmt: skip
+        points = []
+        result = SearchResult(points)
 
     def run(us: np.ndarray, r: int) -> None:
         params = space.decode(us)
@@ -198,11 +214,12 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
             points.append(p)
             bins.add(p)
 
-    if init is not None and len(init):
-        run(np.asarray(init, dtype=np.float64).reshape(-1, dim), INIT_ROUND)
-    run(start, 0)
+    if resume is None:
+        if init is not None and len(init):
+            run(np.asarray(init, dtype=np.float64).reshape(-1, dim), INIT_ROUND)
+        run(start, 0)
     # Rate per unit of the scale coordinate, fitted on what was seen (log-rate against u).
-    for r in range(1, rounds + 1):
+    for r in range(result.rounds + 1, rounds + 1):
         occ = bins.occupied()
         if not occ:
             break
@@ -234,6 +251,7 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
             progress(f"{space.label}: round {r}/{rounds}, {len(points)} points, "
                      f"{len(bins.occupied())} rate bins filled")  # fmt: skip
     result.snapshots[result.rounds] = [p for _, p in bins.occupied()]
+    result.rng_state = rng.bit_generator.state
     return result
 
 

@@ -6,7 +6,9 @@ and combined thresholds held at decision instants) is searched on *training* epi
 ``--seed`` .. ``--seed + --episodes - 1``, below ``train.evaluate.TRAIN_SEED_LIMIT``) by
 ``train.search``, with parameters shared by all agents, and then, for the family that forms the
 envelope at ``--degree-rate`` (and the next two), with one parameter set per degree class, on
-rates within a factor 1.5 of it. The search starts from
+rates within a factor 1.5 of it. The spaces that hold the envelope of the first searches
+somewhere over [0.5, 10] /s go on for as many rounds again before that (``--envelope-rounds``),
+since where one space alone forms the envelope its own budget decides it. The search starts from
 the old one-parameter grids of ``train.main.SWEEPS``, which also stay in the envelope as curves
 of their own, so the tuned envelope is never above them.
 
@@ -32,7 +34,7 @@ import sys
 import time
 import warnings
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +69,7 @@ from train.search import (
     Point,
     Race,
     RateBins,
+    SearchResult,
     front,
     gaps,
     interpolate,
@@ -104,6 +107,13 @@ DEGREE_SPAN = 1.5
 CONVERGED = 0.02
 #: How many spaces (the lowest at ``degree_rate``) get one parameter set per degree class.
 DEGREE_SPACES = 3
+#: The budget factor of the spaces that hold the envelope of the first searches somewhere over
+#: RATE_RANGE (they go on from where they stopped). At the default budget alone the searches
+#: were not converged where one space forms the envelope (``combined@native`` over 4-10 /s and
+#: ``dynamic@native`` over 0.55-0.7 /s on the paper scenario: doubling lowered it by 2.1-5.5 %),
+#: and ``combined@native`` searched alone passed the 2 % test at 4.5 rounds per parameter, not
+#: at 2.25 (docs/baselines.md, "Convergence").
+ENVELOPE_ROUNDS = 2
 #: Rates of the summary table.
 TABLE_RATES = (0.5, 0.8, 1.2, 2.0, 5.0, 10.0)
 #: The old one-parameter grids (first parameter swept, the others fixed), as the main job swept
@@ -171,6 +181,7 @@ class SpaceJob:
     progress: bool = True  # log each round on stderr
     race_episodes: int = 0  # > 0: children raced on that many episodes first (search.Race)
     race_slack: float = RACE_SLACK
+    resume: SearchResult | None = None  # go on from this result of the same search
 
 
 def job_cost(job) -> float:
@@ -178,7 +189,8 @@ def job_cost(job) -> float:
     times the log-width of its rate window (children per round follow the bins filled), a
     validation's points times episodes."""
     if isinstance(job, SpaceJob):
-        return job.rounds * job.factor * math.log(job.window[1] / job.window[0])
+        done = 0 if job.resume is None else job.resume.rounds
+        return (job.rounds * job.factor - done) * math.log(job.window[1] / job.window[0])
     _, group, seeds, _ = job
     return float(len(group) * len(seeds))
 
@@ -197,7 +209,7 @@ def run_space(job: SpaceJob):
     res = search(space, lambda p: ev(fam, p), rounds=job.rounds * job.factor, seed=job.seed,
                  init=job.init, n_sobol=job.n_sobol, snapshot_at={job.rounds},
                  screen=_screen(scr, fam, pre), window=job.window, race=race,
-                 progress=_log if job.progress else None)  # fmt: skip
+                 progress=_log if job.progress else None, resume=job.resume)  # fmt: skip
     return res, {"rounds": job.rounds * job.factor, "points": len(res.points),
                  "raced_out": res.raced_out, "seconds": time.perf_counter() - t0}  # fmt: skip
 
@@ -217,7 +229,7 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
          rounds_per_parameter: float = ROUNDS_PER_PARAMETER, degree_rate: float | None = 1.2,
          validation_episodes: int = VALIDATION_EPISODES, check_convergence: bool = False,
          threads: int = 2, progress=_log, mapper=serial_map, warm_start=(),
-         race_episodes: int = RACE_EPISODES) -> dict:
+         race_episodes: int = RACE_EPISODES, envelope_rounds: int = ENVELOPE_ROUNDS) -> dict:
     """Search every space on the training episodes, then re-evaluate the candidates of the
     front on ``validation_episodes`` more training episodes (the search's numbers are biased
     by its own selection) and build the front from those; returns the points and fronts
@@ -236,7 +248,16 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
 
     ``race_episodes``: each round's children are evaluated on that many of the ``episodes``
     first, and on the rest only when near the envelope (``train.search.Race``); 0 evaluates
-    every child on all of them."""
+    every child on all of them.
+
+    ``envelope_rounds``: the shared-parameter spaces that hold the envelope of the first
+    searches at the default budget, at any of 64 rates over RATE_RANGE, go on to that many times
+    their rounds (1: none does). Every choice between the stages (these spaces, the per-degree
+    spaces and their starting points) is made on the default budget's points, so with
+    ``check_convergence`` the doubled run's first half is the default run point for point."""
+    if envelope_rounds < 1:
+        raise ValueError(f"--envelope-rounds: {envelope_rounds} must be >= 1 (1 gives every "
+                         "space the same budget)")  # fmt: skip
     if race_episodes < 0:
         raise ValueError(f"--race-episodes: {race_episodes} must be >= 0 (0, or --episodes or "
                          "more, evaluates every child on all the episodes)")  # fmt: skip
@@ -265,11 +286,21 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     for job, (res, inf) in zip(jobs, mapper(run_space, jobs), strict=True):
         results[job.label] = (res, job.rounds)
         info[job.label] = inf
+    holders = envelope_holders(_default_points(results)) if envelope_rounds > 1 else []
+    jobs = [replace(job, rounds=job.rounds * envelope_rounds, resume=results[job.label][0])
+            for job in jobs if job.label in holders]  # fmt: skip
+    if jobs and progress is not None:
+        progress(f"the envelope's spaces go on to {envelope_rounds} times their rounds: "
+                 + ", ".join(job.label for job in jobs))  # fmt: skip
+    for job, (res, inf) in zip(jobs, mapper(run_space, jobs) if jobs else [], strict=True):
+        results[job.label] = (res, job.rounds)
+        info[job.label] = {**inf, "seconds": info[job.label]["seconds"] + inf["seconds"],
+                           "envelope_rounds": envelope_rounds}
     degree = None
     if degree_rate is not None and N > 1:
         classes = degree_classes(probe.network)
         if classes.max() > 0:
-            pts = [p for res, _ in results.values() for p in res.points]
+            pts = _default_points(results)
             window = (degree_rate / DEGREE_SPAN, degree_rate * DEGREE_SPAN)
             chosen = _families_at(pts, degree_rate, DEGREE_SPACES)
             chosen += [lab for lab in dict.fromkeys(e["space"].removesuffix("/degree")
@@ -279,7 +310,7 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
             jobs = []
             for best in chosen:
                 space = Space(FAMILIES[best], N, classes)
-                shared = [p for p in front(results[best][0].points)
+                shared = [p for p in front(_until(*results[best]))
                           if window[0] / 1.2 <= p.rate <= window[1] * 1.2]  # fmt: skip
                 init = _stack_init(space.encode(np.stack([p.params for p in shared]))
                                    if shared else None,
@@ -323,7 +354,8 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
         "info": info, "degree": degree, "seeds": [seeds[0], seeds[-1] + 1],
         "validation_seeds": [vseeds[0], vseeds[-1] + 1] if vseeds else None,
         "episodes": episodes, "rounds_per_parameter": rounds_per_parameter,
-        "points_evaluated": points_evaluated, "seconds": time.perf_counter() - t_start,
+        "envelope_rounds": envelope_rounds, "points_evaluated": points_evaluated,
+        "seconds": time.perf_counter() - t_start,
     }  # fmt: skip
     if check_convergence:
         out["convergence"] = convergence(front(sets["half"]), front(sets["full"]))
@@ -420,6 +452,26 @@ def _until(res, R: int) -> list[Point]:
     return [p for p in res.points if p.round <= R]
 
 
+def _default_points(results: dict) -> list[Point]:
+    """Every space's points up to its default budget (all of them without the convergence
+    check's doubling)."""
+    return [p for res, R in results.values() for p in _until(res, R)]
+
+
+def envelope_holders(points: list[Point], n: int = 64) -> list[str]:
+    """The spaces whose fronts are the lowest at one or more of ``n`` log-spaced rates over
+    RATE_RANGE, in the order of their labels' first appearance."""
+    labels = list(dict.fromkeys(p.label for p in points))
+    curves = {lab: front([p for p in points if p.label == lab]) for lab in labels}
+    held = set()
+    for r in np.geomspace(*RATE_RANGE, n):
+        errs = [(interpolate(c, float(r)), lab) for lab, c in curves.items()]
+        errs = [(e, lab) for e, lab in errs if math.isfinite(e)]
+        if errs:
+            held.add(min(errs)[1])
+    return [lab for lab in labels if lab in held]
+
+
 def _families_at(points: list[Point], rate: float, k: int) -> list[str]:
     """The k shared-parameter spaces whose fronts are lowest at ``rate``."""
     scores = []
@@ -488,6 +540,7 @@ def heldout(env_kwargs: dict, tuned: dict, *, episodes: int = 200, seed: int = E
         "training": {"seeds": tuned["seeds"], "episodes": tuned["episodes"],
                      "validation_seeds": tuned["validation_seeds"],
                      "rounds_per_parameter": tuned["rounds_per_parameter"],
+                     "envelope_rounds": tuned.get("envelope_rounds", 1),
                      "points_evaluated": tuned["points_evaluated"],
                      "seconds": tuned["seconds"], "spaces": tuned["info"]},
         "heldout": {"seed": seed, "episodes": episodes},
@@ -689,6 +742,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--race-episodes", type=int, default=RACE_EPISODES,
                    help="episodes a search's children are evaluated on before the rest, which "
                    f"only those near the envelope get (0: all of them; {RACE_EPISODES})")
+    t.add_argument("--envelope-rounds", type=int, default=ENVELOPE_ROUNDS,
+                   help="budget factor of the spaces that hold the envelope of the first "
+                   f"searches somewhere over [0.5, 10] /s (1: every space alike; "
+                   f"{ENVELOPE_ROUNDS})")
     t.add_argument("--check-convergence", action="store_true",
                    help="run every search for twice the rounds and report the lowering")
     t.add_argument("--threads", type=int, default=2,
@@ -754,7 +811,8 @@ def main(argv=None) -> dict:
                      rounds_per_parameter=args.rounds_per_parameter,
                      degree_rate=args.degree_rate, check_convergence=args.check_convergence,
                      threads=job_threads, mapper=mapper, warm_start=warm,
-                     race_episodes=args.race_episodes)  # fmt: skip
+                     race_episodes=args.race_episodes,
+                     envelope_rounds=args.envelope_rounds)  # fmt: skip
     finally:
         mapper.close()
     _log(f"tuning: {tuned['points_evaluated']} points x {args.episodes} episodes in "
