@@ -8,7 +8,8 @@ parameter of the nearest bin's best point towards each empty bin; all of a round
 evaluated in one batch. The budget is a number of rounds, and the step schedule depends only on
 the round index, so the first R rounds of a run with budget 2R are a run with budget R: doubling
 the budget is a nested experiment
-(:func:`search` returns the snapshot after each requested round).
+(:func:`search` returns the snapshot after each requested round), and a search can go on from
+where it stopped (``resume``), point for point as the longer run.
 
 This is an evolution strategy per rate bin, seeded by a scrambled Sobol sample of the box and by
 given points (the old one-parameter grids). A library multi-objective sampler (Optuna's NSGA-II
