@@ -13,7 +13,7 @@ from train import front as F
 from train import tune as TU
 from train.evaluate import EVAL_SEED, TRAIN_SEED_LIMIT, evaluate
 from train.families import FAMILIES, BatchEvaluator, Space, bound_hits, policy_name
-from train.search import Point, RateBins, front, interpolate, thin
+from train.search import Point, Race, RateBins, SearchResult, front, interpolate, thin
 
 # Short episodes: the tests check the machinery, not the numbers.
 FAST = {"scenario": "paper", "horizon": 2.0}
@@ -74,6 +74,17 @@ def test_a_resumed_search_is_the_uninterrupted_one():
     assert _key(again.points) == _key(whole.points) and again.rounds == whole.rounds == 6
     assert [p.round for p in again.points] == [p.round for p in whole.points]
     assert _key(part.points) == _key(whole.points[:len(part.points)])  # part is not changed
+    # With a race (children judged on the first "episode" first), which reads every point's
+    # numbers on it: the resumed run keeps them.
+    race = Race(lambda p: {k: v[:, :1] for k, v in _synthetic(p).items()},
+                lambda p: {k: v[:, 1:] for k, v in _synthetic(p).items()}, 1, slack=0.05)
+    whole = search(space, _synthetic, rounds=6, seed=4, race=race)
+    again = search(space, _synthetic, rounds=6, seed=4, race=race,
+                   resume=search(space, _synthetic, rounds=2, seed=4, race=race))
+    assert whole.raced_out > 0 and again.raced_out == whole.raced_out
+    assert _key(again.points) == _key(whole.points)
+    with pytest.raises(ValueError, match="resume"):
+        search(space, _synthetic, rounds=6, resume=SearchResult(list(part.points), rounds=3))
 
 
 def test_the_envelope_spaces_go_on_and_the_doubled_run_nests(tiny_tune):

@@ -170,6 +170,9 @@ def search(space, evaluate: Callable[[np.ndarray], dict], *, rounds: int, seed: 
     scale_dims = [s * len(space.family.dims) + space.family.scale for s in range(space.n_sets)]
     bins = RateBins(fine=(FINE_BELOW, FINE_RATIO))
     if resume is not None:
+        if resume.rng_state is None:
+            raise ValueError("resume: the result holds no generator state (a result of search(), "
+                             "which records it, is needed)")  # fmt: skip
         points = list(resume.points)
         result = SearchResult(points, dict(resume.snapshots), resume.rounds, resume.raced_out)
         rng.bit_generator.state = resume.rng_state

@@ -109,11 +109,11 @@ CONVERGED = 0.02
 DEGREE_SPACES = 3
 #: The budget factor of the spaces that hold the envelope of the first searches somewhere over
 #: RATE_RANGE (they go on from where they stopped). At the default budget alone the searches
-#: were not converged where one space forms the envelope (``combined@native`` over 4-10 /s and
-#: ``dynamic@native`` over 0.55-0.7 /s on the paper scenario: doubling lowered it by 2.1-5.5 %),
+#: were not converged where one space forms the envelope (``combined@native`` over 4.5-10 /s and
+#: ``dynamic@native`` over 0.55-0.63 /s on the paper scenario: doubling lowered it by 2.1-5.5 %),
 #: and ``combined@native`` searched alone passed the 2 % test at 4.5 rounds per parameter, not
-#: at 2.25. With them going on, the cold doubling test passes from 0.63 /s up (at most 0.78 %),
-#: not over 0.5-0.6 /s (3.8-7.6 %; docs/baselines.md, "The envelope's spaces go on").
+#: at 2.25. With them going on, the cold doubling test passes from 0.63 /s up (at most 1.3 %),
+#: not over 0.5-0.6 /s (2.7-7.6 %; docs/baselines.md, "The envelope's spaces go on").
 ENVELOPE_ROUNDS = 2
 #: Rates of the summary table.
 TABLE_RATES = (0.5, 0.8, 1.2, 2.0, 5.0, 10.0)
