@@ -424,3 +424,11 @@ def test_the_level_slice_scales_only_the_threshold_level_and_holds_the_point():
         rows = np.array([[float(v) for v in g.split(",")] for g in body.split("/")])
         np.testing.assert_allclose(rows[:, 0], f * p.params[:, 0], rtol=1e-11)
         np.testing.assert_array_equal(rows[:, 1:], p.params[:, 1:])
+
+
+def test_a_degree_rate_of_0_turns_the_per_degree_search_off(tmp_path):
+    # (The default, 1.2, searches per degree class: test_tune_ray.py's run checks that.)
+    off = TU.main(["--horizon", "2", "--spaces", "event@native", "--episodes", "4",
+                   "--heldout-episodes", "2", "--workers", "1", "--threads", "1",
+                   "--degree-rate", "0", "--json", str(tmp_path / "f.json")])  # fmt: skip
+    assert off["degree"] is None and not any(k.endswith("/degree") for k in off["families"])

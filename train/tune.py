@@ -739,7 +739,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--rounds-per-parameter", type=float, default=ROUNDS_PER_PARAMETER,
                    help=f"search rounds per searched parameter ({ROUNDS_PER_PARAMETER})")
     t.add_argument("--degree-rate", type=float, default=1.2,
-                   help="rate at which the envelope's family is tuned per degree class (1.2)")
+                   help="rate at which the envelope's family is tuned per degree class (1.2; 0: "
+                   "no per-degree search)")
     t.add_argument("--race-episodes", type=int, default=RACE_EPISODES,
                    help="episodes a search's children are evaluated on before the rest, which "
                    f"only those near the envelope get (0: all of them; {RACE_EPISODES})")
@@ -810,7 +811,8 @@ def main(argv=None) -> dict:
     try:
         tuned = tune(env_kwargs, spaces=args.spaces, episodes=args.episodes, seed=args.seed,
                      rounds_per_parameter=args.rounds_per_parameter,
-                     degree_rate=args.degree_rate, check_convergence=args.check_convergence,
+                     degree_rate=args.degree_rate or None,
+                     check_convergence=args.check_convergence,
                      threads=job_threads, mapper=mapper, warm_start=warm,
                      race_episodes=args.race_episodes,
                      envelope_rounds=args.envelope_rounds)  # fmt: skip
