@@ -462,15 +462,8 @@ def _default_points(results: dict) -> list[Point]:
 def envelope_holders(points: list[Point], n: int = 64) -> list[str]:
     """The spaces whose fronts are the lowest at one or more of ``n`` log-spaced rates over
     RATE_RANGE, in the order of their labels' first appearance."""
-    labels = list(dict.fromkeys(p.label for p in points))
-    curves = {lab: front([p for p in points if p.label == lab]) for lab in labels}
-    held = set()
-    for r in np.geomspace(*RATE_RANGE, n):
-        errs = [(interpolate(c, float(r)), lab) for lab, c in curves.items()]
-        errs = [(e, lab) for e, lab in errs if math.isfinite(e)]
-        if errs:
-            held.add(min(errs)[1])
-    return [lab for lab in labels if lab in held]
+    held = {lab for r in np.geomspace(*RATE_RANGE, n) for lab in _families_at(points, float(r), 1)}
+    return [lab for lab in dict.fromkeys(p.label for p in points) if lab in held]
 
 
 def _families_at(points: list[Point], rate: float, k: int) -> list[str]:
