@@ -100,13 +100,40 @@ def test_the_envelope_spaces_go_on_and_the_doubled_run_nests(tiny_tune):
     assert [off["info"][lab]["rounds"] for lab in SPACES] == [base[lab] for lab in SPACES]
     doubled = TU.tune(FAST, spaces=SPACES, episodes=4, rounds_per_parameter=0.7,
                       degree_rate=None, validation_episodes=4, threads=1, progress=None,
-                      check_convergence=True)  # fmt: skip
+                      check_convergence=True, convergence_episodes=6)  # fmt: skip
+    # Both fronts are measured on episodes after the validation's, which chose them.
+    assert doubled["convergence"]["episodes"] == [TU.TUNE_SEED + 8, TU.TUNE_SEED + 14]
+    assert "selection" in doubled["convergence"]
     # The doubled run's first half is the default run, point for point.
     half = [p for p in doubled["points"] if p.round <= info[p.label]["rounds"]]
     assert _key(half) == _key(tiny_tune["points"])
     assert len(doubled["points"]) > len(half)
     with pytest.raises(ValueError, match="--envelope-rounds"):
         TU.tune(FAST, spaces=SPACES, episodes=4, envelope_rounds=0, progress=None)
+
+
+def test_the_doubling_test_measures_both_fronts_where_neither_was_chosen():
+    # Two fronts of the same points, the first's numbers made twice as bad (as a choice among
+    # fewer candidates can look on the episodes that made it): on those numbers the second
+    # lowers the envelope by half; on fresh episodes, where the points are the same, by 0.
+    fam = FAMILIES["decaying@native"]
+    params = np.stack([np.tile([c0, 1.0, 0.5], (4, 1)) for c0 in (0.02, 0.05, 0.1, 0.2, 0.4)])
+    seeds = range(TU.TUNE_SEED + 900, TU.TUNE_SEED + 906)
+    m = BatchEvaluator(FAST, seeds)(fam, params)
+    rate, err = m["broadcast_rate"].mean(axis=1), m["nav_ideal_error_mean"].mean(axis=1)
+    full = front([Point("decaying@native", None, params[k], float(rate[k]), float(err[k]),
+                        math.nan) for k in range(5)])  # fmt: skip
+    half = [Point(p.label, None, p.params, p.rate, 2.0 * p.error, math.nan) for p in full]
+    c = TU.fresh_convergence(FAST, half, full, seeds, 1, resamples=20)
+    inside = [row for row in c["table"] if math.isfinite(row["lowering"])]
+    sel = [row["lowering"] for row in c["selection"]["table"] if math.isfinite(row["lowering"])]
+    assert inside and sel and min(sel) == pytest.approx(0.5)
+    assert all(row["lowering"] == 0.0 and row["ci95"] == [0.0, 0.0] for row in inside)
+    assert c["episodes"] == [seeds[0], seeds[-1] + 1] and c["max_lowering"] == 0.0
+    # On other episodes the same points have other numbers, and the measure follows them.
+    other = TU.fresh_convergence(FAST, half, full, range(TU.TUNE_SEED + 950, TU.TUNE_SEED + 956),
+                                 1, resamples=20)  # fmt: skip
+    assert [row["full"] for row in other["table"]] != [row["full"] for row in c["table"]]
 
 
 def _race_job(k: int, slack: float):

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BIN_RATIO", "RACE_SLACK", "RATE_RANGE", "Point", "Race", "RateBins", "front",
-           "interpolate", "search", "thin"]
+__all__ = ["BIN_RATIO", "RACE_SLACK", "RATE_RANGE", "Point", "Race", "RateBins", "envelope_at",
+           "front", "interpolate", "search", "thin"]
 
 #: Rates the front must cover densely (broadcasts per agent per second).
 RATE_RANGE = (0.5, 10.0)
@@ -374,13 +374,22 @@ def lower_hull(log_rates, errors) -> list[int]:
 def interpolate(points: list[Point], rate: float) -> float:
     """The envelope of ``points`` (sorted by rate) at ``rate``: their lower convex hull in
     (log-rate, error), chords between its vertices; NaN outside the points' rates."""
-    rates = np.array([p.rate for p in points])
+    return float(envelope_at(points, [rate])[0])
+
+
+def envelope_at(points: list[Point], rates) -> np.ndarray:
+    """:func:`interpolate` at each of ``rates``, the hull built once."""
+    out = np.full(len(rates), math.nan)
+    if not len(points):
+        return out
+    pr = np.array([p.rate for p in points])
     errs = np.array([p.error for p in points])
-    if not len(points) or rate < rates[0] or rate > rates[-1]:
-        return math.nan
-    x = np.log(rates)
+    x = np.log(pr)
     h = lower_hull(x, errs)
-    return float(np.interp(math.log(rate), x[h], errs[h]))
+    for k, r in enumerate(rates):
+        if pr[0] <= r <= pr[-1]:
+            out[k] = np.interp(math.log(r), x[h], errs[h])
+    return out
 
 
 def gaps(points: list[Point], span=RATE_RANGE) -> list[tuple[float, float]]:

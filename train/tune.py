@@ -16,7 +16,8 @@ The front (the non-dominated points across families, with the gaps of more than 
 over [0.5, 10] /s filled) is then evaluated once on held-out episodes (``--heldout-episodes``
 from ``EVAL_SEED``), and written with its parameters (``--write-front``, ``--json``), a table and
 the Pareto plot (``--plot``). ``--check-convergence`` runs every search for twice the rounds and
-reports how much the doubled budget lowers the envelope at each rate over [0.5, 10] /s. The
+reports how much the doubled budget lowers the envelope at each rate over [0.5, 10] /s, both
+fronts measured on further training episodes on which neither was chosen. The
 searches, then the validations, run side by side in ``--workers`` processes
 (``train.process_map``; ``--ray`` runs them as Ray Tune trials), with the same result.
 
@@ -70,6 +71,7 @@ from train.search import (
     Race,
     RateBins,
     SearchResult,
+    envelope_at,
     front,
     gaps,
     interpolate,
@@ -105,6 +107,15 @@ VALIDATION_EPISODES = 200
 DEGREE_SPAN = 1.5
 #: The convergence test: doubling the budget lowers the envelope by at most this at every rate.
 CONVERGED = 0.02
+#: Training episodes (after the validation's) on which ``check_convergence`` compares the two
+#: budgets' fronts. The validation episodes chose those fronts, so on them the doubled budget,
+#: which chooses among more candidates, looks lower by selection alone where the envelope is
+#: steep: on the paper scenario the cold run's 4.2-7.6 % over 0.55-0.58 /s on the validation
+#: episodes were 0.2-1.5 % on 1,000 fresh ones. On 200 the lowering's 95 % interval there is
+#: some +-5 points wide, on 1,000 +-2-4 (docs/baselines.md, "Convergence").
+CONVERGENCE_EPISODES = 1000
+#: Resamples of those episodes for the lowering's 95 % interval.
+CONVERGENCE_RESAMPLES = 200
 #: How many spaces (the lowest at ``degree_rate``) get one parameter set per degree class.
 DEGREE_SPACES = 3
 #: The budget factor of the spaces that hold the envelope of the first searches somewhere over
@@ -230,7 +241,8 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
          rounds_per_parameter: float = ROUNDS_PER_PARAMETER, degree_rate: float | None = 1.2,
          validation_episodes: int = VALIDATION_EPISODES, check_convergence: bool = False,
          threads: int = 2, progress=_log, mapper=serial_map, warm_start=(),
-         race_episodes: int = RACE_EPISODES, envelope_rounds: int = ENVELOPE_ROUNDS) -> dict:
+         race_episodes: int = RACE_EPISODES, envelope_rounds: int = ENVELOPE_ROUNDS,
+         convergence_episodes: int = CONVERGENCE_EPISODES) -> dict:
     """Search every space on the training episodes, then re-evaluate the candidates of the
     front on ``validation_episodes`` more training episodes (the search's numbers are biased
     by its own selection) and build the front from those; returns the points and fronts
@@ -255,14 +267,20 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     searches at the default budget, at any of 64 rates over RATE_RANGE, go on to that many times
     their rounds (1: none does). Every choice between the stages (these spaces, the per-degree
     spaces and their starting points) is made on the default budget's points, so with
-    ``check_convergence`` the doubled run's first half is the default run point for point."""
+    ``check_convergence`` the doubled run's first half is the default run point for point.
+
+    ``convergence_episodes``: with ``check_convergence``, the two budgets' fronts are compared
+    on that many further training episodes (:func:`fresh_convergence`)."""
     if envelope_rounds < 1:
         raise ValueError(f"--envelope-rounds: {envelope_rounds} must be >= 1 (1 gives every "
                          "space the same budget)")  # fmt: skip
     if race_episodes < 0:
         raise ValueError(f"--race-episodes: {race_episodes} must be >= 0 (0, or --episodes or "
                          "more, evaluates every child on all the episodes)")  # fmt: skip
-    if seed < 0 or seed + episodes + validation_episodes > TRAIN_SEED_LIMIT:
+    if check_convergence and convergence_episodes < 1:
+        raise ValueError(f"--convergence-episodes: {convergence_episodes} must be >= 1")
+    fresh = convergence_episodes if check_convergence else 0
+    if seed < 0 or seed + episodes + validation_episodes + fresh > TRAIN_SEED_LIMIT:
         raise ValueError(f"--seed/--episodes: training seeds must lie in [0, {TRAIN_SEED_LIMIT})")
     spaces = list(spaces or default_spaces(env_kwargs))
     unknown = [s for s in spaces if s not in FAMILIES]
@@ -359,7 +377,10 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
         "seconds": time.perf_counter() - t_start,
     }  # fmt: skip
     if check_convergence:
-        out["convergence"] = convergence(front(sets["half"]), front(sets["full"]))
+        first = seed + episodes + validation_episodes
+        out["convergence"] = fresh_convergence(env_kwargs, thin(front(sets["half"])),
+                                               thin(front(sets["full"])),
+                                               range(first, first + fresh), threads, mapper)
     return out
 
 
@@ -403,12 +424,18 @@ def _validate(env_kwargs: dict, points: list[Point], seeds, threads: int,
 def _validate_group(job) -> list[Point]:
     """The points of one space (``job``: env keywords, points, seeds, threads) with their
     numbers on the validation episodes."""
-    env_kwargs, group, seeds, threads = job
-    ev = BatchEvaluator(env_kwargs, seeds, threads=threads)
-    m = ev(FAMILIES[group[0].label.split("/")[0]], np.stack([p.params for p in group]))
+    m = _episode_metrics(job)
     return [Point(p.label, p.u, p.params, float(m["broadcast_rate"][k].mean()),
                   float(m["nav_ideal_error_mean"][k].mean()), float(m["return_mean"][k].mean()),
-                  p.round) for k, p in enumerate(group)]  # fmt: skip
+                  p.round) for k, p in enumerate(job[1])]  # fmt: skip
+
+
+def _episode_metrics(job) -> dict:
+    """The per-episode metrics (P, K) of one space's points (``job`` as
+    :func:`_validate_group`'s)."""
+    env_kwargs, group, seeds, threads = job
+    ev = BatchEvaluator(env_kwargs, seeds, threads=threads)
+    return ev(FAMILIES[group[0].label.split("/")[0]], np.stack([p.params for p in group]))
 
 
 def race_of(ev: BatchEvaluator, fam, episodes: int, slack: float = RACE_SLACK) -> Race | None:
@@ -476,22 +503,75 @@ def _families_at(points: list[Point], rate: float, k: int) -> list[str]:
     return [label for _, label in sorted(scores)[:k]]
 
 
-def _convergence_line(c: dict) -> str:
+def convergence_line(c: dict) -> str:
     over = [f"{row['rate']:.3g}" for row in c["table"] if row["lowering"] > CONVERGED]
-    return (f"convergence: doubling the rounds lowers the envelope by at most "
+    where = (f" on episodes {c['episodes'][0]}-{c['episodes'][1] - 1}, where neither front was "
+             "chosen" if "episodes" in c else "")
+    line = (f"convergence: doubling the rounds lowers the envelope by at most "
             f"{100 * c['max_lowering']:.2f} % (at {c['at_rate']:.3g} /s) over "
-            f"[{RATE_RANGE[0]}, {RATE_RANGE[1]}] /s; by more than {100 * CONVERGED:g} % at "
-            + (", ".join(over) + " /s" if over else "no rate"))  # fmt: skip
+            f"[{RATE_RANGE[0]}, {RATE_RANGE[1]}] /s{where}; by more than {100 * CONVERGED:g} % "
+            "at " + (", ".join(over) + " /s" if over else "no rate"))  # fmt: skip
+    if "selection" in c:
+        sel = c["selection"]
+        line += (f" (on the episodes that chose the fronts: at most "
+                 f"{100 * sel['max_lowering']:.2f} % at {sel['at_rate']:.3g} /s)")
+    return line
+
+
+def fresh_convergence(env_kwargs: dict, half: list[Point], full: list[Point], seeds, threads: int,
+                      mapper=serial_map, *, resamples: int = CONVERGENCE_RESAMPLES) -> dict:
+    """:func:`convergence` of the two budgets' fronts (``half``, ``full``: chosen on other
+    episodes) with both measured on ``seeds``, where neither was chosen, so that a lower
+    envelope is the doubled search's and not its larger choice's luck; with each rate's 95 %
+    interval over ``resamples`` resamples of those episodes (the same ones for every point:
+    the two fronts stay paired). The lowering on the choosing episodes is kept as
+    ``"selection"``."""
+    def key(p):
+        return p.label, np.asarray(p.params, dtype=np.float64).tobytes()
+
+    groups: dict[str, list[Point]] = {}
+    for p in {key(p): p for p in half + full}.values():
+        groups.setdefault(p.label, []).append(p)
+    labels = sorted(groups)
+    jobs = [(env_kwargs, groups[lab], list(seeds), threads) for lab in labels]
+    per = {}
+    for lab, m in zip(labels, mapper(_episode_metrics, jobs), strict=True):
+        for k, p in enumerate(groups[lab]):
+            per[key(p)] = (m["broadcast_rate"][k], m["nav_ideal_error_mean"][k])
+
+    def measured(points, idx=None):
+        out = []
+        for p in points:
+            rate, err = per[key(p)]
+            if idx is not None:
+                rate, err = rate[idx], err[idx]
+            out.append(Point(p.label, p.u, p.params, float(rate.mean()), float(err.mean()),
+                             math.nan, p.round))
+        return front(out)
+
+    c = convergence(measured(half), measured(full))
+    rng = np.random.default_rng(0)
+    K = len(seeds)
+    draws = np.array([[row["lowering"] for row in convergence(
+        measured(half, idx), measured(full, idx))["table"]]
+        for idx in (rng.integers(0, K, K) for _ in range(resamples))])  # fmt: skip
+    for k, row in enumerate(c["table"]):
+        col = draws[:, k][np.isfinite(draws[:, k])]
+        row["ci95"] = ([float(v) for v in np.percentile(col, [2.5, 97.5])] if len(col)
+                       else [math.nan, math.nan])  # fmt: skip
+    c["episodes"] = [int(seeds[0]), int(seeds[-1]) + 1]
+    c["selection"] = convergence(half, full)
+    return c
 
 
 def convergence(half: list[Point], full: list[Point], n: int = 64) -> dict:
     """How much the doubled budget lowers the envelope, at n log-spaced rates over
     RATE_RANGE: the largest relative lowering and where."""
-    rates = np.geomspace(*RATE_RANGE, n)
+    rates = [float(r) for r in np.geomspace(*RATE_RANGE, n)]
     rows = []
-    for r in rates:
-        a, b = interpolate(half, float(r)), interpolate(full, float(r))
-        rows.append((float(r), a, b, (a - b) / a if a and math.isfinite(a) else math.nan))
+    for r, a, b in zip(rates, envelope_at(half, rates), envelope_at(full, rates), strict=True):
+        a, b = float(a), float(b)
+        rows.append((r, a, b, (a - b) / a if a and math.isfinite(a) else math.nan))
     worst = max(rows, key=lambda row: row[3] if math.isfinite(row[3]) else -1.0)
     return {"max_lowering": worst[3], "at_rate": worst[0],
             "table": [{"rate": r, "half": a, "full": b, "lowering": d} for r, a, b, d in rows]}
@@ -743,6 +823,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{ENVELOPE_ROUNDS})")
     t.add_argument("--check-convergence", action="store_true",
                    help="run every search for twice the rounds and report the lowering")
+    t.add_argument("--convergence-episodes", type=int, default=CONVERGENCE_EPISODES,
+                   help="further training episodes on which --check-convergence compares the "
+                   f"two budgets' fronts ({CONVERGENCE_EPISODES})")
     t.add_argument("--threads", type=int, default=2,
                    help="integrator threads of the held-out evaluation, and of each job when "
                    "--workers is 1 (2)")
@@ -808,21 +891,22 @@ def main(argv=None) -> dict:
                      check_convergence=args.check_convergence,
                      threads=job_threads, mapper=mapper, warm_start=warm,
                      race_episodes=args.race_episodes,
-                     envelope_rounds=args.envelope_rounds)  # fmt: skip
+                     envelope_rounds=args.envelope_rounds,
+                     convergence_episodes=args.convergence_episodes)  # fmt: skip
     finally:
         mapper.close()
     _log(f"tuning: {tuned['points_evaluated']} points x {args.episodes} episodes in "
          f"{tuned['seconds']:.0f} s; evaluating the front on {args.heldout_episodes} held-out "
          "episodes")  # fmt: skip
     if "convergence" in tuned:
-        _log(_convergence_line(tuned["convergence"]))
+        _log(convergence_line(tuned["convergence"]))
     data = heldout(env_kwargs, tuned, episodes=args.heldout_episodes, threads=args.threads)
     data["seconds_total"] = time.perf_counter() - t0
     data["command"] = "python -m train.tune " + " ".join(argv if argv is not None else
                                                          sys.argv[1:])  # fmt: skip
     print(format_front(data))
     if "convergence" in data:
-        print("\n" + _convergence_line(data["convergence"]))
+        print("\n" + convergence_line(data["convergence"]))
     if data["gaps"]:
         print(f"\nwarning: front gaps over 10 % in rate: {data['gaps']}")
     for hit in data["bound_hits"]:
