@@ -111,7 +111,7 @@ CONVERGED = 0.02
 #: budgets' fronts. The validation episodes chose those fronts, so on them the doubled budget,
 #: which chooses among more candidates, looks lower by selection alone where the envelope is
 #: steep: on the paper scenario the cold run's 4.2-7.6 % over 0.55-0.58 /s on the validation
-#: episodes were 0.2-1.5 % on 1,000 fresh ones. On 200 the lowering's 95 % interval there is
+#: episodes were 0.05-1.5 % on 1,000 fresh ones. On 200 the lowering's 95 % interval there is
 #: some +-5 points wide, on 1,000 +-2-4 (docs/baselines.md, "Convergence").
 CONVERGENCE_EPISODES = 1000
 #: Resamples of those episodes for the lowering's 95 % interval.
