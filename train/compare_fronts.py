@@ -26,7 +26,7 @@ import numpy as np
 
 from train.files import atomic_write_text, json_default
 from train.search import RATE_RANGE, Point
-from train.tune import TABLE_RATES, convergence, fresh_convergence
+from train.tune import TABLE_RATES, convergence, fresh_convergence, serial_map
 
 __all__ = ["envelope_points", "main", "relative_change"]
 
@@ -45,7 +45,7 @@ def envelope_points(data: dict, numbers: str = "train") -> list[Point]:
 
 
 def fresh_change(old: dict, new: dict, episodes: int, seed: int | None = None, *,
-                 threads: int = 1, mapper=None) -> dict:
+                 threads: int = 1, mapper=serial_map) -> dict:
     """``train.tune.fresh_convergence`` of the two files' tuned curves (``old`` as the half) on
     ``episodes`` training episodes from ``seed`` (default: after ``new``'s validation episodes)."""
     if seed is None:
@@ -53,9 +53,8 @@ def fresh_change(old: dict, new: dict, episodes: int, seed: int | None = None, *
     if old["key"] != new["key"]:
         raise ValueError("the two front files belong to different env configurations: "
                          f"{old['key']} and {new['key']}")  # fmt: skip
-    kw = {"mapper": mapper} if mapper is not None else {}
     return fresh_convergence(new["env_kwargs"], envelope_points(old), envelope_points(new),
-                             range(seed, seed + episodes), threads, **kw)  # fmt: skip
+                             range(seed, seed + episodes), threads, mapper)  # fmt: skip
 
 
 def relative_change(old: dict, new: dict, numbers: str = "train") -> list[dict]:

@@ -281,7 +281,9 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
         raise ValueError(f"--convergence-episodes: {convergence_episodes} must be >= 1")
     fresh = convergence_episodes if check_convergence else 0
     if seed < 0 or seed + episodes + validation_episodes + fresh > TRAIN_SEED_LIMIT:
-        raise ValueError(f"--seed/--episodes: training seeds must lie in [0, {TRAIN_SEED_LIMIT})")
+        raise ValueError("--seed/--episodes: training seeds (the search's, the validation's"
+                         + (" and --convergence-episodes'" if fresh else "")
+                         + f") must lie in [0, {TRAIN_SEED_LIMIT})")  # fmt: skip
     spaces = list(spaces or default_spaces(env_kwargs))
     unknown = [s for s in spaces if s not in FAMILIES]
     if unknown:
