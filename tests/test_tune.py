@@ -264,6 +264,23 @@ def test_front_and_thinning():
         assert interpolate(t, float(r)) <= interpolate(f, float(r)) + 1e-15  # never raised
 
 
+def test_every_space_front_point_below_the_fine_rates_is_validated():
+    # Where the envelope is steep the search's error of a point is uncertain by some 10 %: a
+    # space's front point there is validated even 10 % above the envelope of the search
+    # numbers; above FINE_BELOW the 3 % slack still leaves it out.
+    from train.search import FINE_BELOW
+
+    def pt(label, rate, error):
+        return Point(label, np.zeros(1), np.zeros((4, 1)), rate, error, 0.0, 1)
+
+    low, high = 0.75 * FINE_BELOW, 2.0
+    envelope = [pt("a", r, 0.1 / r) for r in (0.4, low, 1.0, high, 4.0)]
+    steep, flat = pt("b", low * 1.001, 1.1 * 0.1 / low), pt("b", high * 1.001, 1.1 * 0.1 / high)
+    chosen = {id(p) for p in TU._candidates([*envelope, steep, flat])}
+    assert id(steep) in chosen and id(flat) not in chosen
+    assert {id(p) for p in envelope} <= chosen
+
+
 def test_the_search_bins_are_finer_where_the_envelope_is_steep():
     # Below FINE_BELOW a bin spans FINE_RATIO, above it BIN_RATIO, and the coarse bins keep the
     # edges they have without the fine ones (so the search above them is unchanged in kind).

@@ -63,6 +63,7 @@ from train.files import atomic_write, atomic_write_text, json_default
 from train.front import FORMAT, default_front_path, env_key, load_front
 from train.process_map import ProcessMap, default_workers
 from train.search import (
+    FINE_BELOW,
     INIT_ROUND,
     RACE_SLACK,
     RATE_RANGE,
@@ -99,7 +100,10 @@ PRESCREEN_CYCLES = (1, 10)
 #: Episodes (of ``--episodes``) on which a round's children race before the rest
 #: (``train.search.Race``).
 RACE_EPISODES = 16
-#: A space's front point is validated when within this factor of the envelope of all points.
+#: A space's front point is validated when within this factor of the envelope of all points, or
+#: when below ``FINE_BELOW``: there the envelope is steep (log-log slope -3 to -7 on the paper
+#: scenario), so the search's 48 episodes put a point's error only within some 10-20 % and a
+#: point left out for being 3 % above the envelope may well be below it on more episodes.
 CANDIDATE_SLACK = 1.03
 #: Training episodes (after the search's) on which the front's candidates are re-evaluated.
 VALIDATION_EPISODES = 200
@@ -397,7 +401,8 @@ def _candidates(points: list[Point]) -> list[Point]:
     for pts in by_space.values():
         for p in thin(front(pts), min_ratio=1.05):
             # Only points near the envelope can be on the validated one.
-            if p.error <= CANDIDATE_SLACK * interpolate(everything, p.rate):
+            if p.rate < FINE_BELOW or p.error <= CANDIDATE_SLACK * interpolate(everything,
+                                                                               p.rate):
                 out[id(p)] = p
     out.update({id(p): p for p in points if p.round == INIT_ROUND})
     # The best point of every narrow rate bin, so that the validated front has no holes.
