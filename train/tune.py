@@ -127,8 +127,8 @@ DEGREE_SPACES = 3
 #: were not converged where one space forms the envelope (``combined@native`` over 4.5-10 /s and
 #: ``dynamic@native`` over 0.55-0.63 /s on the paper scenario: doubling lowered it by 2.1-5.5 %),
 #: and ``combined@native`` searched alone passed the 2 % test at 4.5 rounds per parameter, not
-#: at 2.25. With them going on, the cold doubling test passes from 0.63 /s up (at most 1.3 %),
-#: not over 0.5-0.6 /s (2.7-7.6 %; docs/baselines.md, "The envelope's spaces go on").
+#: at 2.25. With them going on, the cold doubling test passes from 0.52 /s up on fresh
+#: episodes (at most 1.1 %) and gives 2.19 % at 0.5 /s (docs/baselines.md, "Convergence").
 ENVELOPE_ROUNDS = 2
 #: Rates of the summary table.
 TABLE_RATES = (0.5, 0.8, 1.2, 2.0, 5.0, 10.0)
