@@ -106,7 +106,15 @@ def _batch_run(monkeypatch, mode: str, net, trigger, B: int, nsub: int, channel=
     return [st.X, st.H, st.kstep, c.bcount, c.acc, c.acc_agent, rec, ev]
 
 
-@pytest.mark.parametrize(("unc", "trigger", "channel"), PAPER_CASES)
+# The batched step emits each uncertainty term with the code the single-copy step uses (the
+# kernel's own ``uncertainty``, inlined), which the cases above check term by term; so the
+# batched cases keep every trigger and the channel on the one network the warm-up already
+# compiled, instead of paying a cold compile of some 15 s per other uncertainty. The general
+# network below checks the batched step on other terms.
+BATCHED_CASES = [("quadratic", trigger, channel) for _, trigger, channel in PAPER_CASES]
+
+
+@pytest.mark.parametrize(("unc", "trigger", "channel"), BATCHED_CASES)
 def test_batched_step_is_bit_identical_on_the_paper_scenario(monkeypatch, unc, trigger,
                                                              channel):
     net = navenv.scenarios.paper(unc)
