@@ -474,5 +474,12 @@ def test_a_degree_rate_of_0_turns_the_per_degree_search_off(tmp_path):
     # (The default, 1.2, searches per degree class: test_tune_ray.py's run checks that.)
     off = TU.main(["--horizon", "2", "--spaces", "event@native", "--episodes", "4",
                    "--heldout-episodes", "2", "--workers", "1", "--threads", "1",
-                   "--degree-rate", "0", "--json", str(tmp_path / "f.json")])  # fmt: skip
+                   "--degree-rate", "0", "--json", str(tmp_path / "f.json"),
+                   "--points", str(tmp_path / "points.jsonl")])  # fmt: skip
     assert off["degree"] is None and not any(k.endswith("/degree") for k in off["families"])
+    # --points: every searched point, the front's among them (with their search numbers).
+    rows = [json.loads(line) for line in (tmp_path / "points.jsonl").read_text().splitlines()]
+    assert len(rows) > len(off["curves"]["tuned"]) and {r["space"] for r in rows} == {
+        "event@native"}
+    searched = {json.dumps(r["params"]) for r in rows}
+    assert all(json.dumps(p["params"]) in searched for p in off["curves"]["tuned"])

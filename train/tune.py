@@ -855,6 +855,10 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--heldout-episodes", type=int, default=200,
                    help=f"held-out episodes from seed {EVAL_SEED} (200)")
     o.add_argument("--json", metavar="PATH", help="write the front (file format) here")
+    o.add_argument("--points", metavar="PATH",
+                   help="write every searched point, with its numbers on the search episodes, "
+                   "as JSON lines here, as soon as the search ends (to study the search "
+                   "without running it again)")  # fmt: skip
     o.add_argument("--write-front", metavar="PATH",
                    help="write the front file here (e.g. train/fronts/paper.json)")
     o.add_argument("--plot", metavar="PATH", help="Pareto plot PNG")
@@ -902,6 +906,10 @@ def main(argv=None) -> dict:
                      convergence_episodes=args.convergence_episodes)  # fmt: skip
     finally:
         mapper.close()
+    if args.points:
+        Path(args.points).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.points, "".join(json.dumps(p.to_json()) + "\n"
+                                               for p in tuned["points"]))  # fmt: skip
     _log(f"tuning: {tuned['points_evaluated']} points x {args.episodes} episodes in "
          f"{tuned['seconds']:.0f} s; evaluating the front on {args.heldout_episodes} held-out "
          "episodes")  # fmt: skip
