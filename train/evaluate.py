@@ -268,7 +268,7 @@ class _Progress:
 
 def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
              action_mode: str = "auto", transient: float = TRANSIENT, threads: int = 1,
-             progress: bool | None = False, **env_kwargs) -> dict:
+             progress: bool | None = False, batch_native: bool = True, **env_kwargs) -> dict:
     """Evaluate ``policies`` (names of the grammar, or :class:`Policy` objects) and the grid
     points of ``sweeps`` over the same ``episodes`` seeded episodes.
 
@@ -278,6 +278,10 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
     sweep points after the policies, each result holding the module docstring's metrics and
     ``per_episode`` arrays (numpy); the non-sweep policies get ``envelope_difference`` when
     there are sweeps.
+
+    With ``batch_native`` the analytic rules run natively that differ only in their parameters
+    share one core, a copy per point and episode (:func:`_native_batches`): the same numbers
+    bit for bit, with one step loop of Python instead of one per point.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
         raise InvalidArgumentError(f"episodes: expected a positive int, got {episodes!r}")
@@ -353,18 +357,35 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
     env_meta = {k: v for k, v in env_kwargs.items()
                 if isinstance(v, scalar) or (isinstance(v, dict) and all(
                     isinstance(x, scalar) for x in v.values()))}  # fmt: skip
+    groups = (_native_batches([pol for _, pol, _, _ in jobs], modes, any_core.N) if batch_native
+              else [[k] for k in range(len(jobs))])  # fmt: skip
+    per_core = max(1, NATIVE_BATCH_COPIES // episodes)
+    groups = [g[i:i + per_core] for g in groups for i in range(0, len(g), per_core)]
+    runs: dict = {}
     try:
-        for k, ((name, pol, _, sw), mode, core) in enumerate(
-                zip(jobs, modes, job_cores, strict=True)):
-            bar.start(name, k + 1, len(jobs))
+        for group in groups:
+            name, pol = jobs[group[0]][:2]
+            bar.start(name if len(group) == 1 else f"{name} and {len(group) - 1} more",
+                      group[0] + 1, len(jobs))  # fmt: skip
             t0 = time.perf_counter()
-            per = run_episodes(pol, core, seed, transient=transient, progress=bar.update)
+            if len(group) == 1:
+                runs[group[0]] = (run_episodes(pol, job_cores[group[0]], seed,
+                                               transient=transient, progress=bar.update),
+                                  time.perf_counter() - t0)  # fmt: skip
+                continue
+            per = _run_native_batch([jobs[k][1] for k in group], episodes, seed, threads,
+                                    env_kwargs, transient, bar.update)  # fmt: skip
+            seconds = (time.perf_counter() - t0) / len(group)
+            runs.update({k: (p, seconds) for k, p in zip(group, per, strict=True)})
+            pol.bind(job_cores[group[0]])  # bound as without the batch
+        for k, ((name, pol, _, sw), mode) in enumerate(zip(jobs, modes, strict=True)):
+            per, seconds = runs[k]
             res = {
                 "policy": name, "family": getattr(pol, "family", type(pol).__name__),
                 "params": list(getattr(pol, "params", ())), "action_mode": mode,
                 "needs_state": bool(pol.needs_state), "episodes": int(episodes),
                 "seed": int(seed), "sweep": sw, **summarize(per),
-                "seconds": time.perf_counter() - t0, "env": env_meta, "per_episode": per,
+                "seconds": seconds, "env": env_meta, "per_episode": per,
             }  # fmt: skip
             results[name] = res
     finally:
@@ -376,6 +397,57 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
             if name in positional:
                 res["envelope_difference"] = env.paired_difference(res)
     return results
+
+
+#: The most copies of one shared core of native rules (:func:`_native_batches`); a group
+#: with more points runs in several.
+NATIVE_BATCH_COPIES = 8192
+
+
+def _native_batches(policies: list, modes: list, N: int) -> list[list[int]]:
+    """Indices of ``policies`` in groups that can share one core: the analytic rules run
+    natively (:class:`agents.baselines.TriggerPolicy`) of one built-in trigger kind whose
+    integrator rows are their parameters (no plug-in, the same check period), in order of
+    first appearance; every other policy alone."""
+    from agents.baselines import TriggerPolicy
+
+    groups: dict = {}
+    for k, (pol, mode) in enumerate(zip(policies, modes, strict=True)):
+        key = k
+        trig = getattr(pol, "trigger", None)
+        if (mode == "native" and isinstance(pol, TriggerPolicy) and trig.rule_address() == 0
+                and trig.derivative_address() == 0):
+            rows = trig.params(N)
+            values = _user_params(trig, N)
+            if np.array_equal(type(trig).kernel_rows(values), rows):
+                key = (type(trig), trig.kind, trig.every, rows.shape)
+        groups.setdefault(key, []).append(k)
+    return list(groups.values())
+
+
+def _user_params(trig, N: int) -> np.ndarray:
+    # The values ``NCSCore.set_trigger_params`` takes: the columns of PARAMS (all rows without).
+    rows = trig.params(N)
+    return rows[:, : len(getattr(trig, "PARAMS", ())) or rows.shape[1]]
+
+
+def _run_native_batch(pols: list, episodes: int, seed: int, threads: int, env_kwargs: dict,
+                      transient: float, progress) -> list[dict]:
+    """:func:`run_episodes` of each native rule of ``pols`` (one group of
+    :func:`_native_batches`) on the same episodes, in one core of ``len(pols) * episodes``
+    copies, each copy with its point's parameters; a copy's trajectory does not depend on the
+    others of its batch, so the numbers are those of one core per rule."""
+    first = pols[0]
+    N = first.binding.N
+    core = NCSCore(len(pols) * episodes, autoreset=False, threads=threads,
+                   **first.native_env_kwargs(), **env_kwargs)  # fmt: skip
+    core.set_trigger_params(np.repeat(np.stack([_user_params(p.trigger, N) for p in pols]),
+                                      episodes, axis=0))  # fmt: skip
+    # The env runs every copy's rule; the first policy, bound natively, adds no broadcast.
+    per = run_episodes(first, core, [seed + e for e in range(episodes)] * len(pols),
+                       transient=transient, progress=lambda s: progress(s * len(pols)))
+    return [{key: arr[j * episodes:(j + 1) * episodes] for key, arr in per.items()}
+            for j in range(len(pols))]  # fmt: skip
 
 
 def compare_with_front(policies, episodes: int = 100, seed: int = EVAL_SEED, *, front=None,
