@@ -218,17 +218,18 @@ def test_a_trained_model_is_evaluated_as_a_point_against_the_envelope(tmp_path):
 
 
 def test_native_rules_sharing_a_core_give_each_rule_its_own_numbers_bit_for_bit(monkeypatch):
-    # Native rules of one kind run as one core of a copy per point and episode; every number
-    # must be the one of a core per rule, and the others (threshold mode, another kind, a
-    # lossy channel) keep their own cores.
+    # Native rules of one kind, and rules held at decision instants, run as one core of a copy
+    # per point and episode; every number must be the one of a core per rule, under an ideal
+    # and a lossy channel, and with the points split over several cores.
     names = ["combined:0.01,0.2,0.5,0.03@native", "event:0.3@native",
              "combined:0.02,0.3,0.4,0.05/0.01,0.2,0.5,0.03/0.02,0.3,0.4,0.05/"
              "0.01,0.2,0.5,0.03@native", "dynamic:0.02,0.5,1,2,0.5,0.1@native",
              "combined:0.03,0.1,1,0@native", "decaying:0.05,0.5,2",
-             "dynamic:0.03,0.4,1,1.5,0.5,0.2@native"]  # fmt: skip
-    for kw, copies in (({}, E.NATIVE_BATCH_COPIES), ({"channel": "delay:0.03+bernoulli:0.2"}, 6)):
-        one = E.evaluate(names, 3, 123, batch_native=False, horizon=2.0, **kw)
-        monkeypatch.setattr(E, "NATIVE_BATCH_COPIES", copies)  # 6: two points per core
+             "dynamic:0.03,0.4,1,1.5,0.5,0.2@native", "combined:0.01,0.2,0.5,0.03@threshold",
+             "state:0.05,0.2@threshold", "event:0.2@threshold"]  # fmt: skip
+    for kw, copies in (({}, E.SHARED_CORE_COPIES), ({"channel": "delay:0.03+bernoulli:0.2"}, 6)):
+        one = E.evaluate(names, 3, 123, share_cores=False, horizon=2.0, **kw)
+        monkeypatch.setattr(E, "SHARED_CORE_COPIES", copies)  # 6: two points per core
         shared = E.evaluate(names, 3, 123, horizon=2.0, **kw)
         assert list(one) == list(shared) == names
         for n in names:
@@ -237,6 +238,8 @@ def test_native_rules_sharing_a_core_give_each_rule_its_own_numbers_bit_for_bit(
             assert {k: v for k, v in one[n].items() if k not in ("seconds", "per_episode")} == {
                 k: v for k, v in shared[n].items() if k not in ("seconds", "per_episode")}
         assert len({tuple(shared[n]["per_episode"]["broadcasts"]) for n in names}) == len(names)
-    pols = [E.make_policy(n.removesuffix("@native")) for n in names]
-    modes = ["native"] * 5 + ["threshold", "native"]
-    assert E._native_batches(pols, modes, 4) == [[0, 2, 4], [1], [3, 6], [5]]
+    pols = [E.make_policy(n.split("@")[0]) for n in names]
+    modes = ["native"] * 5 + ["threshold", "native"] + ["threshold"] * 3
+    assert E._shared_groups(pols, modes, 4) == [[0, 2, 4], [1], [3, 6], [5, 7, 8, 9]]
+    modes[0] = modes[4] = "threshold"  # threshold rules of any family share one core
+    assert E._shared_groups(pols, modes, 4) == [[0, 4, 5, 7, 8, 9], [1], [2], [3, 6]]

@@ -268,7 +268,7 @@ class _Progress:
 
 def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
              action_mode: str = "auto", transient: float = TRANSIENT, threads: int = 1,
-             progress: bool | None = False, batch_native: bool = True, **env_kwargs) -> dict:
+             progress: bool | None = False, share_cores: bool = True, **env_kwargs) -> dict:
     """Evaluate ``policies`` (names of the grammar, or :class:`Policy` objects) and the grid
     points of ``sweeps`` over the same ``episodes`` seeded episodes.
 
@@ -279,9 +279,9 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
     ``per_episode`` arrays (numpy); the non-sweep policies get ``envelope_difference`` when
     there are sweeps.
 
-    With ``batch_native`` the analytic rules run natively that differ only in their parameters
-    share one core, a copy per point and episode (:func:`_native_batches`): the same numbers
-    bit for bit, with one step loop of Python instead of one per point.
+    With ``share_cores`` the analytic rules of one mode (and, run natively, of one kind) share
+    one core, a copy per point and episode (:func:`_shared_groups`): the same numbers bit for
+    bit, with one step loop of Python instead of one per point.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, int | np.integer) or episodes < 1:
         raise InvalidArgumentError(f"episodes: expected a positive int, got {episodes!r}")
@@ -357,9 +357,9 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
     env_meta = {k: v for k, v in env_kwargs.items()
                 if isinstance(v, scalar) or (isinstance(v, dict) and all(
                     isinstance(x, scalar) for x in v.values()))}  # fmt: skip
-    groups = (_native_batches([pol for _, pol, _, _ in jobs], modes, any_core.N) if batch_native
+    groups = (_shared_groups([pol for _, pol, _, _ in jobs], modes, any_core.N) if share_cores
               else [[k] for k in range(len(jobs))])  # fmt: skip
-    per_core = max(1, NATIVE_BATCH_COPIES // episodes)
+    per_core = max(1, SHARED_CORE_COPIES // episodes)
     groups = [g[i:i + per_core] for g in groups for i in range(0, len(g), per_core)]
     runs: dict = {}
     try:
@@ -373,8 +373,8 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
                                                transient=transient, progress=bar.update),
                                   time.perf_counter() - t0)  # fmt: skip
                 continue
-            per = _run_native_batch([jobs[k][1] for k in group], episodes, seed, threads,
-                                    env_kwargs, transient, bar.update)  # fmt: skip
+            per = _run_shared([jobs[k][1] for k in group], modes[group[0]], episodes, seed,
+                              threads, env_kwargs, transient, bar.update)  # fmt: skip
             seconds = (time.perf_counter() - t0) / len(group)
             runs.update({k: (p, seconds) for k, p in zip(group, per, strict=True)})
             pol.bind(job_cores[group[0]])  # bound as without the batch
@@ -399,27 +399,31 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
     return results
 
 
-#: The most copies of one shared core of native rules (:func:`_native_batches`); a group
-#: with more points runs in several.
-NATIVE_BATCH_COPIES = 8192
+#: The most copies of one shared core (:func:`_shared_groups`); a group with more points runs
+#: in several.
+SHARED_CORE_COPIES = 8192
 
 
-def _native_batches(policies: list, modes: list, N: int) -> list[list[int]]:
-    """Indices of ``policies`` in groups that can share one core: the analytic rules run
-    natively (:class:`agents.baselines.TriggerPolicy`) of one built-in trigger kind whose
-    integrator rows are their parameters (no plug-in, the same check period), in order of
-    first appearance; every other policy alone."""
+def _shared_groups(policies: list, modes: list, N: int) -> list[list[int]]:
+    """Indices of ``policies`` in groups that can share one core, in order of first
+    appearance: the analytic rules (:class:`agents.baselines.TriggerPolicy`) held at decision
+    instants (threshold mode: each computes its own copies' thresholds), and those run
+    natively of one built-in trigger kind whose integrator rows are their parameters (no
+    plug-in, the same check period: each copy gets its point's rows); every other policy
+    alone."""
     from agents.baselines import TriggerPolicy
 
     groups: dict = {}
     for k, (pol, mode) in enumerate(zip(policies, modes, strict=True)):
         key = k
         trig = getattr(pol, "trigger", None)
-        if (mode == "native" and isinstance(pol, TriggerPolicy) and trig.rule_address() == 0
-                and trig.derivative_address() == 0):
+        if not isinstance(pol, TriggerPolicy):
+            pass
+        elif mode == "threshold" and trig.gap_threshold:
+            key = "threshold"
+        elif mode == "native" and trig.rule_address() == 0 and trig.derivative_address() == 0:
             rows = trig.params(N)
-            values = _user_params(trig, N)
-            if np.array_equal(type(trig).kernel_rows(values), rows):
+            if np.array_equal(type(trig).kernel_rows(_user_params(trig, N)), rows):
                 key = (type(trig), trig.kind, trig.every, rows.shape)
         groups.setdefault(key, []).append(k)
     return list(groups.values())
@@ -431,23 +435,44 @@ def _user_params(trig, N: int) -> np.ndarray:
     return rows[:, : len(getattr(trig, "PARAMS", ())) or rows.shape[1]]
 
 
-def _run_native_batch(pols: list, episodes: int, seed: int, threads: int, env_kwargs: dict,
-                      transient: float, progress) -> list[dict]:
-    """:func:`run_episodes` of each native rule of ``pols`` (one group of
-    :func:`_native_batches`) on the same episodes, in one core of ``len(pols) * episodes``
-    copies, each copy with its point's parameters; a copy's trajectory does not depend on the
-    others of its batch, so the numbers are those of one core per rule."""
+class _Stacked(Policy):
+    """Policies that act on their own consecutive ``episodes`` copies of one core each (every
+    one bound to a core of its own, of the same layout and mode)."""
+
+    name = "stacked"
+    modes = ("threshold",)
+
+    def __init__(self, pols: list, episodes: int) -> None:
+        self.pols, self.episodes = pols, episodes
+
+    def _act(self, obs, state):
+        K = self.episodes
+        return np.concatenate([p._act(obs[j * K:(j + 1) * K], None)
+                               for j, p in enumerate(self.pols)])  # fmt: skip
+
+
+def _run_shared(pols: list, mode: str, episodes: int, seed: int, threads: int,
+                env_kwargs: dict, transient: float, progress) -> list[dict]:
+    """:func:`run_episodes` of each policy of ``pols`` (one group of :func:`_shared_groups`,
+    acting in ``mode``) on the same episodes, in one core of ``len(pols) * episodes`` copies,
+    point-major; a copy's trajectory does not depend on the others of its batch, and each
+    copy's action is its own policy's, so the numbers are those of one core per policy."""
     first = pols[0]
-    N = first.binding.N
-    core = NCSCore(len(pols) * episodes, autoreset=False, threads=threads,
-                   **first.native_env_kwargs(), **env_kwargs)  # fmt: skip
-    core.set_trigger_params(np.repeat(np.stack([_user_params(p.trigger, N) for p in pols]),
-                                      episodes, axis=0))  # fmt: skip
-    # The env runs every copy's rule; the first policy, bound natively, adds no broadcast.
-    per = run_episodes(first, core, [seed + e for e in range(episodes)] * len(pols),
-                       transient=transient, progress=lambda s: progress(s * len(pols)))
+    P, N = len(pols), first.binding.N
+    if mode == "native":
+        core = NCSCore(P * episodes, autoreset=False, threads=threads,
+                       **first.native_env_kwargs(), **env_kwargs)  # fmt: skip
+        core.set_trigger_params(np.repeat(np.stack([_user_params(p.trigger, N) for p in pols]),
+                                          episodes, axis=0))  # fmt: skip
+        actor = first  # bound natively: the env runs every copy's rule, it adds no broadcast
+    else:
+        core = NCSCore(P * episodes, autoreset=False, threads=threads, action_mode=mode,
+                       **env_kwargs)  # fmt: skip
+        actor = _Stacked(pols, episodes)
+    per = run_episodes(actor, core, [seed + e for e in range(episodes)] * P,
+                       transient=transient, progress=lambda s: progress(s * P))
     return [{key: arr[j * episodes:(j + 1) * episodes] for key, arr in per.items()}
-            for j in range(len(pols))]  # fmt: skip
+            for j in range(P)]  # fmt: skip
 
 
 def compare_with_front(policies, episodes: int = 100, seed: int = EVAL_SEED, *, front=None,
