@@ -400,7 +400,8 @@ def _candidates(points: list[Point]) -> list[Point]:
     out = {id(p): p for p in thin(everything, min_ratio=1.02)}
     for pts in by_space.values():
         for p in thin(front(pts), min_ratio=1.05):
-            # Only points near the envelope can be on the validated one.
+            # Only points near the envelope can be on the validated one; below FINE_BELOW the
+            # search's numbers cannot tell which are (CANDIDATE_SLACK).
             if p.rate < FINE_BELOW or p.error <= CANDIDATE_SLACK * interpolate(everything,
                                                                                p.rate):
                 out[id(p)] = p
