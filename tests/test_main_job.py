@@ -31,3 +31,16 @@ def test_main_job_trains_evaluates_and_writes_its_files(tmp_path, trainer):
     if trainer == "es":
         # Its base is the front's best threshold rule on *training* episodes.
         assert summary["base"] and not summary["base"].endswith("@threshold")
+
+
+@pytest.mark.parametrize(("flags", "named"), [(["--timesteps", "20000"], "--timesteps"),
+                                              (["--trainer", "ppo", "--es-episodes", "4"],
+                                               "--es-episodes")])  # fmt: skip
+def test_a_flag_of_the_other_trainer_is_refused_not_ignored(flags, named, capsys):
+    # `python -m train --timesteps N` once trained ES for its 40 generations, ignoring N.
+    from train.main import main
+
+    with pytest.raises(SystemExit):
+        main([*flags, "--out", "/nonexistent/never-written"])
+    err = capsys.readouterr().err
+    assert named in err and "--trainer" in err

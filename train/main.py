@@ -240,6 +240,14 @@ def train_ppo(args, out: Path) -> tuple[str, dict]:
                             "timesteps": args.timesteps, "model": str(model)}  # fmt: skip
 
 
+#: The ES trainer's flags and their defaults (``--trainer es``).
+ES_DEFAULTS = {"generations": 40, "population": 48, "es_episodes": 32, "eval_every": 10,
+               "eval_episodes": 200, "base": None}  # fmt: skip
+#: The PPO trainer's (``--trainer ppo``). The return first dips (towards large thresholds)
+#: and passes its start after about 600k agent-steps.
+PPO_DEFAULTS = {"timesteps": 1_000_000}
+
+
 def main(argv=None) -> dict:
     """The main job: train, compare with the tuned front, write the summary and figures."""
     ap = argparse.ArgumentParser(prog="python -m train", description=__doc__.splitlines()[0])
@@ -253,20 +261,31 @@ def main(argv=None) -> dict:
     ap.add_argument("--target-episodes", type=int, default=48,
                     help="training episodes of the search for the best analytic point at the "
                     "learned policy's own rate (0: skip it)")
+    # Each trainer's flags default to None here and get their values once the trainer is
+    # known, so that a flag of the other trainer is refused instead of silently ignored.
     es = ap.add_argument_group("--trainer es")
-    es.add_argument("--generations", type=int, default=40, help="ES generations (40)")
-    es.add_argument("--population", type=int, default=48, help="perturbations per generation")
-    es.add_argument("--es-episodes", type=int, default=32,
-                    help="training episodes per perturbation")
-    es.add_argument("--eval-every", type=int, default=10,
-                    help="generations between validations (training seeds)")
-    es.add_argument("--eval-episodes", type=int, default=200, help="validation episodes")
+    es.add_argument("--generations", type=int, help="ES generations (40)")
+    es.add_argument("--population", type=int, help="perturbations per generation (48)")
+    es.add_argument("--es-episodes", type=int, help="training episodes per perturbation (32)")
+    es.add_argument("--eval-every", type=int,
+                    help="generations between validations (training seeds; 10)")
+    es.add_argument("--eval-episodes", type=int, help="validation episodes (200)")
     es.add_argument("--base", help="the analytic threshold rule the MLP corrects (default: the "
                     "shipped front's threshold-mode point with the best training return)")
     ppo = ap.add_argument_group("--trainer ppo")
-    # The return first dips (towards large thresholds) and passes its start after about 600k.
-    ppo.add_argument("--timesteps", type=int, default=1_000_000, help="PPO agent-steps to train")
+    ppo.add_argument("--timesteps", type=int, help="PPO agent-steps to train (1000000)")
     args = ap.parse_args(argv)
+    own, other = ((ES_DEFAULTS, PPO_DEFAULTS) if args.trainer == "es"
+                  else (PPO_DEFAULTS, ES_DEFAULTS))  # fmt: skip
+    for key in other:
+        if getattr(args, key) is not None:
+            flag = "--" + key.replace("_", "-")
+            ap.error(f"{flag}: a flag of --trainer {'ppo' if other is PPO_DEFAULTS else 'es'}, "
+                     f"which this run (--trainer {args.trainer}) does not use; drop it, or "
+                     f"add --trainer {'ppo' if other is PPO_DEFAULTS else 'es'}")  # fmt: skip
+    for key, value in own.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     from navenv._warmup import precompile
 
     precompile()  # a first run compiles both paths side by side (a warm cache: nothing)
