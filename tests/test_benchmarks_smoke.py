@@ -65,3 +65,12 @@ def test_quick_suite_writes_every_row_with_finite_numbers(tmp_path):
         assert _finite(r["never"]["ns_per_agent_substep"]), r
     ref = report["rows"]["reference"]["data"]
     assert _finite(ref["max_abs_diff_navigator"]) and _finite(ref["max_abs_diff_real"])
+
+
+def test_shared_cores_benchmark_times_both_and_finds_the_same_numbers(capsys):
+    from benchmarks import shared_cores
+
+    out = shared_cores.main(["--episodes", "1", "--pairs", "1"])
+    assert out["bit_identical"] and out["policies"] > 100
+    assert len(out["seconds"][False]) == len(out["seconds"][True]) == 1
+    assert "the same bit for bit" in capsys.readouterr().out

@@ -416,12 +416,11 @@ def _shared_groups(policies: list, modes: list, N: int) -> list[list[int]]:
     groups: dict = {}
     for k, (pol, mode) in enumerate(zip(policies, modes, strict=True)):
         key = k
-        trig = getattr(pol, "trigger", None)
-        if not isinstance(pol, TriggerPolicy):
-            pass
-        elif mode == "threshold" and trig.gap_threshold:
+        trig = pol.trigger if isinstance(pol, TriggerPolicy) else None
+        if trig is not None and mode == "threshold" and trig.gap_threshold:
             key = "threshold"
-        elif mode == "native" and trig.rule_address() == 0 and trig.derivative_address() == 0:
+        elif (trig is not None and mode == "native" and trig.rule_address() == 0
+              and trig.derivative_address() == 0):
             rows = trig.params(N)
             if np.array_equal(type(trig).kernel_rows(_user_params(trig, N)), rows):
                 key = (type(trig), trig.kind, trig.every, rows.shape)
