@@ -64,4 +64,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    from navenv import log_to_stderr
+
+    log_to_stderr()  # the one-off compile notice, and the library's log lines
     raise SystemExit(main())

@@ -65,4 +65,7 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    from navenv import log_to_stderr
+
+    log_to_stderr()  # the one-off compile notice, and the library's log lines
     main()

@@ -85,17 +85,19 @@ def test_a_warm_cache_says_nothing(tmp_path, monkeypatch):
     assert out.returncode == 0 and out.stderr == "", out.stderr
 
 
-def test_every_command_of_train_attaches_the_notice():
+def test_every_command_of_train_and_benchmarks_attaches_the_notice():
     """A command run as ``python -m train.X`` shows the one-off compile notice: its
     ``__main__`` block (or the ``main`` it calls) attaches the library's log handler."""
     import re
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1] / "train"
+    repo = Path(__file__).resolve().parents[1]
     silent = []
-    for path in sorted(root.rglob("*.py")):
+    # benchmarks.ab compiles only in the processes it starts, which it times.
+    paths = [*(repo / "train").rglob("*.py"), *(repo / "benchmarks").glob("*.py")]
+    for path in sorted(p for p in paths if p.name != "ab.py"):
         text = path.read_text()
         runs = re.search(r'^if __name__ == "__main__":', text, flags=re.M)
         if runs and "log_to_stderr()" not in text:
-            silent.append(str(path.relative_to(root.parent)))
+            silent.append(str(path.relative_to(repo)))
     assert not silent, f"commands that would compile in silence: {silent}"
