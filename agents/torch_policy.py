@@ -15,10 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.base import Binding, Policy, PolicyModeError
+from agents.base import Binding, NativeBase, Policy, PolicyModeError, core_of
 from navenv.errors import InvalidArgumentError
 
-__all__ = ["FORMAT", "Residual", "TorchPolicy", "build_actor", "forced", "normalise"]
+__all__ = ["FORMAT", "LEVEL_PARAMS", "NativeResidual", "Residual", "TorchPolicy", "build_actor",
+           "forced", "normalise"]
 
 FORMAT = 1
 #: Normalised observations are clipped to this magnitude (as SB3's VecNormalize does).
@@ -70,6 +71,70 @@ class Residual:
         b = self.policy.binding
         eps = self.policy.thresholds(obs) * np.exp(self.scale * np.asarray(a, dtype=np.float64))
         return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
+
+
+#: The parameters of each gap-threshold family that set its threshold's level: multiplying them
+#: by ``f`` multiplies ``eps_i(t)`` by ``f`` at every instant (the others, ``alpha``, shape it
+#: in time). ``Event`` has the one column of its firing level.
+LEVEL_PARAMS = {"Event": None, "DecayingEvent": ("c0", "c1"), "StateEvent": ("eps0", "sigma"),
+                "Combined": ("c0", "c1", "sigma")}
+
+
+class NativeResidual:
+    """A residual on a rule the env runs natively: ``base`` (an analytic gap-threshold rule's
+    policy name) checks its threshold at every substep in broadcast mode, and at each decision
+    instant each agent's threshold level is multiplied by ``exp(scale * a)`` until the next one
+    (the level parameters :data:`LEVEL_PARAMS`, per copy and agent, through
+    ``NCSCore.set_trigger_params``). Action 0 is the base rule itself, to the last bit.
+
+    Unlike :class:`Residual`, whose threshold is held between decisions, the threshold keeps
+    the base rule's own course between them (its decay in time, its state term as held values
+    change): the tuned envelope is made of such native points at most rates."""
+
+    def __init__(self, base: str, scale: float) -> None:
+        from agents.spec import make_policy
+
+        self.name = base
+        self.scale = float(scale)
+        pol = make_policy(base.split("@")[0])
+        trig = getattr(pol, "trigger", None)
+        kind = type(trig).__name__
+        if kind not in LEVEL_PARAMS:
+            raise InvalidArgumentError(
+                f"native residual base {base!r}: needs an event, decaying, state or combined "
+                f"rule, whose threshold level a factor scales (got {kind})"
+            )
+        self.trigger = trig
+        self.level = LEVEL_PARAMS[kind]
+        self.core = None
+
+    def bind(self, env) -> None:
+        """Bind to ``env``, whose base trigger must be this rule (``env_kwargs()``)."""
+        core = core_of(env)
+        base = core.cfg.trigger
+        if core.cfg.action_mode != "broadcast" or base is None or not self.trigger.same_as(
+                base, core.N):
+            raise PolicyModeError(
+                f"native residual on {self.name!r}: the env must run it natively; make it "
+                f"with action_mode='broadcast', trigger=<that rule> (env_kwargs())"
+            )
+        rows = self.trigger.params(core.N)
+        names = getattr(self.trigger, "PARAMS", None) or ("level",)
+        self.rows = rows[:, : len(names)]
+        self.mask = np.array([self.level is None or k in self.level for k in names])
+        self.core = core
+
+    def env_kwargs(self) -> dict:
+        """The env settings under which the base rule runs natively."""
+        return {"action_mode": "broadcast", "trigger": self.trigger}
+
+    def apply(self, a: np.ndarray) -> np.ndarray:
+        """Scale every copy's and agent's level by ``exp(scale * a)`` (``a`` (B, N)) for the
+        next decision period; returns broadcast mode's actions (B, N): all 0 (no broadcast is
+        forced)."""
+        f = np.exp(self.scale * np.asarray(a, dtype=np.float64))[..., None]
+        self.core.set_trigger_params(np.where(self.mask, self.rows[None] * f, self.rows[None]))
+        return np.zeros(np.shape(a), dtype=np.int64)
 
 
 #: How far the learned force correction can move the base decision (+-1): past it, the
@@ -144,7 +209,7 @@ class TorchPolicy(Policy):
         self.mode = checkpoint["action_mode"]
         self.modes = (self.mode,)
         self.preferred_mode = self.mode
-        out = 1 if self.mode == "threshold" else 2
+        out = 1 if self.mode == "threshold" or checkpoint.get("native_residual") else 2
         force = checkpoint.get("force")
         self.force_timeout = None if force is None else float(force["timeout"])
         self.actor = build_actor(self.obs_dim, checkpoint["hidden"], out)
@@ -171,7 +236,8 @@ class TorchPolicy(Policy):
         """Load the policy file at ``path`` (a ``policy.pt``, or the run folder holding it)."""
 
         ckpt = load_policy_file(path, "mappo")
-        return cls(ckpt, deterministic=deterministic, name=f"mappo:{path}")
+        kind = NativeResidualPolicy if ckpt.get("native_residual") else cls
+        return kind(ckpt, deterministic=deterministic, name=f"mappo:{path}")
 
     def reset(self, seed=None) -> None:
         """Reseed the sampling of stochastic actions when ``seed`` is given (None keeps the
@@ -200,12 +266,16 @@ class TorchPolicy(Policy):
                 f"has {b.layout.names}"
             )
 
-    def _act(self, obs, state):
-        torch = self._torch
+    def _forward(self, obs) -> np.ndarray:
+        """The actor's outputs (B N, out) for observations (B, N, D)."""
         B, N, D = obs.shape
         x = normalise(obs.reshape(B * N, D), self.mean, self.var, self.log_columns)
-        with torch.no_grad():
-            out = self.actor(torch.from_numpy(x)).numpy().astype(np.float64)
+        with self._torch.no_grad():
+            return self.actor(self._torch.from_numpy(x)).numpy().astype(np.float64)
+
+    def _act(self, obs, state):
+        B, N, _ = obs.shape
+        out = self._forward(obs)
         if self.mode == "broadcast":
             if self.deterministic:
                 return (out[:, 1] > out[:, 0]).astype(np.int64).reshape(B, N)
@@ -232,3 +302,27 @@ class TorchPolicy(Policy):
             eps = math.sqrt(b.eps_min * b.eps_max) * np.exp(self.midpoint_scale * a)
             return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max)).reshape(B, N)
         return np.clip(a, -1.0, 1.0).astype(np.float32).reshape(B, N)
+
+
+class NativeResidualPolicy(NativeBase, TorchPolicy):
+    """A ``train.es --native`` policy: its actor scales the level of a rule that the env runs
+    natively (:class:`NativeResidual`), per agent at each decision instant; it acts in
+    ``native`` mode (``train.evaluate`` makes the env with ``native_env_kwargs()``)."""
+
+    def __init__(self, checkpoint: dict, **kw) -> None:
+        super().__init__(checkpoint, **kw)
+        res = checkpoint["native_residual"]
+        self.native_residual = NativeResidual(res["base"], res["scale"])
+        self.base = self.native_residual.trigger
+        self.modes = ("native",)
+        self.preferred_mode = "native"
+
+    def bind(self, env):
+        """Bind to ``env``, which runs the base rule natively; returns ``self``."""
+        Policy.bind(self, env)
+        self.native_residual.bind(env)
+        return self
+
+    def _act(self, obs, state):
+        B, N, _ = obs.shape
+        return self.native_residual.apply(np.tanh(self._forward(obs)[:, 0]).reshape(B, N))

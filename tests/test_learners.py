@@ -123,3 +123,61 @@ def test_an_oracle_run_is_judged_on_held_out_episodes_and_saves_no_policy(tmp_pa
     judged = json.loads((run / "oracle_eval.json").read_text())
     assert judged["envelope_difference"]["sweep"] == "tuned"
     assert np.isfinite(judged["nav_ideal_error_mean"])
+
+
+NATIVE_BASE = "combined:0.01,0.2,0.4,0.04"
+
+
+def test_es_on_a_native_base_starts_at_it_and_its_file_acts_natively(tmp_path):
+    # A zero output is the native rule to the last bit (its levels times exp(0)); the saved
+    # policy runs in native mode, from the batched core and from the PettingZoo env, and a
+    # scaled level changes what it does.
+    import torch
+
+    from agents.torch_policy import NativeResidualPolicy, load_policy_file
+    from navenv import parallel_env
+    from train.es import ESConfig, train
+
+    cfg = ESConfig(generations=2, population=4, episodes=2, eval_every=1, eval_episodes=4,
+                   base=NATIVE_BASE, native=True, env_kwargs={"horizon": 2.0}, threads=1,
+                   run_dir=str(tmp_path / "n"))  # fmt: skip
+    run = train(cfg, log=lambda _: None)
+    log = json.loads((run / "log.json").read_text())
+    res = evaluate([f"torch:{run}"], 4, 900_000, horizon=2.0)[f"torch:{run}"]
+    assert res["action_mode"] == "native"
+    assert abs(res["return_mean"] - log["best_validation"]) < 1e-9 * abs(res["return_mean"])
+
+    ckpt = load_policy_file(run, "test")
+    for w in ckpt["actor"].values():
+        w.zero_()
+    zero = NativeResidualPolicy(ckpt, name="zero")
+    both = evaluate([zero, f"{NATIVE_BASE}@native"], 4, 900_000, horizon=2.0)
+    for key in ("return_mean", "broadcast_rate", "nav_ideal_error_mean"):
+        assert both["zero"][key] == both[f"{NATIVE_BASE}@native"][key]
+    ckpt["actor"]["2.bias"] += torch.tensor([1.0])  # every level e^tanh(1) times the base's
+    lifted = evaluate([NativeResidualPolicy(ckpt, name="up")], 4, 900_000, horizon=2.0)["up"]
+    assert lifted["broadcast_rate"] < both["zero"]["broadcast_rate"]
+
+    env = parallel_env(horizon=2.0, **zero.native_env_kwargs())
+    obs, _ = env.reset(seed=3)
+    acts = zero.act_dict(obs, env)
+    assert set(acts) == set(env.agents) and all(a == 0 for a in acts.values())
+    env.step(acts)
+
+
+def test_a_native_residual_names_what_it_needs():
+    import pytest
+
+    from agents.torch_policy import NativeResidual
+    from agents.base import PolicyModeError
+    from navenv.env_core import NCSCore
+    from navenv.errors import InvalidArgumentError
+    from train.es import ESConfig, train
+
+    with pytest.raises(InvalidArgumentError, match="event, decaying, state or combined"):
+        NativeResidual("periodic:0.5", 1.0)
+    res = NativeResidual(NATIVE_BASE, 1.0)
+    with pytest.raises(PolicyModeError, match="trigger=<that rule>"):
+        res.bind(NCSCore(1, action_mode="broadcast", trigger=res.trigger.__class__(0.02)))
+    with pytest.raises(ValueError, match="--native: needs --base"):
+        train(ESConfig(native=True, run_dir="/nonexistent"), log=lambda _: None)

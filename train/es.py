@@ -58,6 +58,9 @@ class ESConfig:
     learning_rate: float = 0.03
     hidden: list[int] = field(default_factory=lambda: [16])
     base: str | None = None  # a threshold-mode analytic rule the MLP corrects
+    #: the env runs ``base`` natively and the MLP scales its threshold level per decision
+    #: (``agents.torch_policy.NativeResidual``) instead of setting a held threshold
+    native: bool = False
     scale: float = 1.0  # largest change of log eps the MLP can make
     fitness: str = "return"  # "return" (mean episode return) or "episode-rank"
     oracle: str = ""  # diagnostic: "own" or "full" also read errors from the global state
@@ -76,7 +79,10 @@ class ESConfig:
 
     @property
     def mode(self) -> str:
-        """The env's action mode: threshold, or threshold_force with ``force_timeout``."""
+        """The env's action mode: threshold, threshold_force with ``force_timeout``, broadcast
+        (the base rule run natively) with ``native``."""
+        if self.native:
+            return "broadcast"
         return "threshold" if self.force_timeout is None else "threshold_force"
 
     def env(self) -> dict:
@@ -85,6 +91,20 @@ class ESConfig:
         if self.comm_cost is not None:
             kw["comm_cost"] = self.comm_cost
         return kw
+
+    def core(self, copies: int, **kw):
+        """A core of ``copies`` episodes in the search's mode (with the native base rule)."""
+        from navenv.env_core import NCSCore
+
+        if self.native:
+            kw["trigger"] = _native_base(self).trigger
+        return NCSCore(copies, autoreset=False, action_mode=self.mode, **kw, **self.env())
+
+
+def _native_base(cfg: ESConfig):
+    from agents.torch_policy import NativeResidual
+
+    return NativeResidual(cfg.base, cfg.scale)
 
 
 class MLP:
@@ -173,7 +193,9 @@ class _Population(Policy):
         self.oracle = oracle
         self.needs_state = bool(oracle)
         self.force_timeout = force_timeout
-        self.modes = ("threshold",) if force_timeout is None else ("threshold_force",)
+        self.native = hasattr(base, "apply")
+        self.modes = (("broadcast",) if self.native else ("threshold",) if force_timeout is None
+                      else ("threshold_force",))  # fmt: skip
 
     def bind(self, env):
         super().bind(env)
@@ -190,6 +212,8 @@ class _Population(Policy):
         if self.needs_state:
             z = np.concatenate([z, oracle_features(b, state, self.oracle)], axis=-1)
         out = self.mlp(self.theta, z.reshape(P, (B // P) * N, z.shape[-1])).reshape(B, N, -1)
+        if self.native:
+            return self.base.apply(np.tanh(out[..., 0]))
         base = self.base.thresholds(obs) if self.base is not None else np.full((B, N), self.mid)
         eps = base * np.exp(self.scale * np.tanh(out[..., 0]))
         action = b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
@@ -224,10 +248,9 @@ def _fitness(returns: np.ndarray, kind: str) -> np.ndarray:
 
 def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
     """Observation mean and variance under the base rule (or eps_mid) on 32 episodes."""
-    from navenv.env_core import NCSCore
     from train.evaluate import run_episodes
 
-    core = NCSCore(32, autoreset=False, action_mode=cfg.mode, **cfg.env())
+    core = cfg.core(32)
     logs = log_columns(core.layout)
     obs_seen = []
 
@@ -237,6 +260,8 @@ def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
         def _act(self, obs, state):
             obs_seen.append(log_features(obs.reshape(-1, obs.shape[-1]), logs))
             b = self.binding
+            if cfg.native:  # the env runs the base rule itself
+                return np.zeros(obs.shape[:2], dtype=np.int64)
             if base is not None:
                 a = b.action_from_eps(np.clip(base.thresholds(obs), b.eps_min, b.eps_max))
             else:
@@ -245,7 +270,7 @@ def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
                 return a
             return with_force(a, unacked_after(obs, b.layout, cfg.force_timeout))
 
-    if base is not None:
+    if base is not None and not cfg.native:
         base.bind(core)
     run_episodes(Recorder(), core, ES_SEED - 1000)
     x = np.concatenate(obs_seen)
@@ -255,7 +280,6 @@ def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
 def train(cfg: ESConfig, *, log=None) -> Path:
     """Run the search; returns the run folder (``policy.pt``, ``config.json``, ``log.json``)."""
     from agents.spec import make_policy
-    from navenv.env_core import NCSCore
     from train.evaluate import EVAL_SEED
 
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
@@ -265,11 +289,20 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         raise ValueError(f"--oracle: 'own' or 'full', got {cfg.oracle!r}")
     if cfg.fitness not in ("return", "episode-rank"):
         raise ValueError(f"--fitness: 'return' or 'episode-rank', got {cfg.fitness!r}")
+    if cfg.native and (not cfg.base or cfg.force_timeout is not None or cfg.oracle):
+        raise ValueError("--native: needs --base (the rule the env runs), and takes neither "
+                         "--force-timeout nor --oracle")
     run = Path(cfg.run_dir)
     run.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(cfg.seed)
-    base = make_policy(cfg.base.split("@")[0]) if cfg.base else None
-    probe = NCSCore(1, action_mode=cfg.mode, **cfg.env())
+
+    def make_base():
+        if cfg.native:
+            return _native_base(cfg)
+        return make_policy(cfg.base.split("@")[0]) if cfg.base else None
+
+    base = make_base()
+    probe = cfg.core(1)
     D = probe.obs_dim
     logs = log_columns(probe.layout)
     mid = math.sqrt(probe.cfg.eps_min * probe.cfg.eps_max)
@@ -277,13 +310,11 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     theta = mlp.init(rng)
     mean, var = _obs_stats(cfg, base)
     P, K = cfg.population, cfg.episodes
-    core = NCSCore(P * K, autoreset=False, action_mode=cfg.mode, threads=cfg.threads,
-                   **cfg.env())  # fmt: skip
-    vcore = NCSCore(cfg.eval_episodes, autoreset=False, action_mode=cfg.mode,
-                    threads=cfg.threads, **cfg.env())  # fmt: skip
+    core = cfg.core(P * K, threads=cfg.threads)
+    vcore = cfg.core(cfg.eval_episodes, threads=cfg.threads)
     if base is not None:
         base.bind(core)
-    vbase = make_policy(cfg.base.split("@")[0]) if cfg.base else None
+    vbase = make_base()
 
     vseeds = list(range(VALIDATION_SEED, VALIDATION_SEED + cfg.eval_episodes))
     start = []  # the starting policy's validation returns, per episode
@@ -396,7 +427,9 @@ def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: i
         "format": FORMAT, "kind": "es", "obs_dim": D, "hidden": list(cfg.hidden),
         "action_mode": cfg.mode, "actor": actor.state_dict(), "obs_mean": mean,
         "obs_var": var, "log_columns": list(logs), "log_std": -20.0, "squash": True,
-        "residual": {"base": cfg.base, "scale": cfg.scale} if cfg.base else None,
+        "residual": {"base": cfg.base, "scale": cfg.scale} if cfg.base and not cfg.native
+        else None,
+        "native_residual": {"base": cfg.base, "scale": cfg.scale} if cfg.native else None,
         "midpoint_scale": None if cfg.base else cfg.scale,
         "force": None if cfg.force_timeout is None else {"timeout": cfg.force_timeout},
         "config": dataclasses.asdict(cfg),
@@ -415,6 +448,9 @@ _HELP = {
     "hidden": "hidden layer widths of the MLP",
     "base": "threshold-mode analytic rule the MLP corrects, e.g. decaying:0.014,0.33,0.57 "
             "(none: the MLP sets log eps itself)",
+    "native": "run --base natively (the env checks its threshold at every substep, as the "
+              "tuned front's @native points) and let the MLP scale its threshold level per "
+              "agent and decision, instead of setting a threshold held between decisions",
     "scale": "largest change of log eps the MLP can make",
     "fitness": "what a perturbation is ranked by: 'return' (the mean episode return) or "
                "'episode-rank' (its mean rank over the episodes: every episode weighs the same, "
@@ -447,6 +483,8 @@ def build_parser() -> argparse.ArgumentParser:
             ap.add_argument(flag, type=int, nargs="+", **kw)
         elif f.name == "oracle":
             ap.add_argument(flag, choices=("", "own", "full"), default="", help=_HELP[f.name])
+        elif f.type in (bool, "bool"):
+            ap.add_argument(flag, action="store_true", help=_HELP[f.name])
         elif f.name == "env_kwargs":
             ap.add_argument(flag, type=json.loads, metavar="JSON", **kw)
         else:
