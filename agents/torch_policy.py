@@ -89,23 +89,33 @@ class NativeResidual:
 
     Unlike :class:`Residual`, whose threshold is held between decisions, the threshold keeps
     the base rule's own course between them (its decay in time, its state term as held values
-    change): the tuned envelope is made of such native points at most rates."""
+    change): the tuned envelope is made of such native points at most rates.
+
+    ``base`` may be a ``priced:`` rule (``agents.priced``) whose anchors are all of one family:
+    each copy then runs the anchors' parameters interpolated at the price it observes (in log
+    price, geometrically where both anchors' values are positive, else linearly), so that
+    one policy starts from the native rule best at each price (``train.priced_base
+    --native``)."""
 
     def __init__(self, base: str, scale: float) -> None:
+        from agents.priced import PricedRule
         from agents.spec import make_policy
 
         self.name = base
         self.scale = float(scale)
         pol = make_policy(base.split("@")[0])
-        trig = getattr(pol, "trigger", None)
-        kind = type(trig).__name__
-        if kind not in LEVEL_PARAMS:
+        self.priced = pol if isinstance(pol, PricedRule) else None
+        rules = [r.trigger for r in pol.rules] if self.priced else [getattr(pol, "trigger", None)]
+        kinds = sorted({type(t).__name__ for t in rules})
+        if len(kinds) != 1 or kinds[0] not in LEVEL_PARAMS:
             raise InvalidArgumentError(
-                f"native residual base {base!r}: needs an event, decaying, state or combined "
-                f"rule, whose threshold level a factor scales (got {kind})"
+                f"native residual base {base[:80]!r}: needs an event, decaying, state or "
+                f"combined rule (a priced one with every anchor of one of them), whose "
+                f"threshold level a factor scales (got {', '.join(kinds)})"
             )
-        self.trigger = trig
-        self.level = LEVEL_PARAMS[kind]
+        self.anchors = rules
+        self.trigger = rules[0]
+        self.level = LEVEL_PARAMS[kinds[0]]
         self.core = None
 
     def bind(self, env) -> None:
@@ -115,25 +125,45 @@ class NativeResidual:
         if core.cfg.action_mode != "broadcast" or base is None or not self.trigger.same_as(
                 base, core.N):
             raise PolicyModeError(
-                f"native residual on {self.name!r}: the env must run it natively; make it "
-                f"with action_mode='broadcast', trigger=<that rule> (env_kwargs())"
+                f"native residual on {self.name[:80]!r}: the env must run it natively; make "
+                "it with action_mode='broadcast', trigger=<that rule> (env_kwargs())"
             )
-        rows = self.trigger.params(core.N)
+        if self.priced is not None:
+            self.priced._check_binding(Binding.from_core(core))
         names = getattr(self.trigger, "PARAMS", None) or ("level",)
-        self.rows = rows[:, : len(names)]
+        self.rows = np.stack([t.params(core.N)[:, : len(names)] for t in self.anchors])
         self.mask = np.array([self.level is None or k in self.level for k in names])
+        self.layout = core.layout
         self.core = core
 
     def env_kwargs(self) -> dict:
         """The env settings under which the base rule runs natively."""
         return {"action_mode": "broadcast", "trigger": self.trigger}
 
-    def apply(self, a: np.ndarray) -> np.ndarray:
+    def base_rows(self, obs: np.ndarray) -> np.ndarray:
+        """The base rule's parameters (1 or B, N, k) for observations ``obs`` (B, N, D): a
+        ``priced:`` base's at each copy's observed price."""
+        rows = self.rows
+        if self.priced is None:
+            return rows
+        price = np.asarray(obs[..., self.layout["comm_cost"]][..., 0], dtype=np.float64)
+        k, w = self.priced.weights(price)
+        agent = np.arange(rows.shape[1])
+        lo, hi = rows[k, agent], rows[np.minimum(k + 1, len(rows) - 1), agent]
+        w = w[..., None]
+        pos = (lo > 0.0) & (hi > 0.0)
+        geo = np.exp((1.0 - w) * np.log(np.where(pos, lo, 1.0))
+                     + w * np.log(np.where(pos, hi, 1.0)))  # fmt: skip
+        mid = np.where(pos, geo, (1.0 - w) * lo + w * hi)
+        return np.where(w == 0.0, lo, np.where(w == 1.0, hi, mid))  # an anchor's own, exactly
+
+    def apply(self, a: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Scale every copy's and agent's level by ``exp(scale * a)`` (``a`` (B, N)) for the
         next decision period; returns broadcast mode's actions (B, N): all 0 (no broadcast is
         forced)."""
+        rows = self.base_rows(obs)
         f = np.exp(self.scale * np.asarray(a, dtype=np.float64))[..., None]
-        self.core.set_trigger_params(np.where(self.mask, self.rows[None] * f, self.rows[None]))
+        self.core.set_trigger_params(np.where(self.mask, rows * f, rows))
         return np.zeros(np.shape(a), dtype=np.int64)
 
 
@@ -325,4 +355,5 @@ class NativeResidualPolicy(NativeBase, TorchPolicy):
 
     def _act(self, obs, state):
         B, N, _ = obs.shape
-        return self.native_residual.apply(np.tanh(self._forward(obs)[:, 0]).reshape(B, N))
+        a = np.tanh(self._forward(obs)[:, 0]).reshape(B, N)
+        return self.native_residual.apply(a, obs)

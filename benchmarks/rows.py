@@ -694,7 +694,19 @@ def row_ppo(s: Settings) -> RowResult:
 
 
 def row_torchrl(s: Settings) -> RowResult:
-    # Imported here: torchrl is an optional extra, and its module imports this one.
+    # Imported here: torchrl is an optional extra (the row is skipped without it), and its
+    # module imports this one.
+    try:
+        import tensordict  # noqa: F401  (navenv.torchrl's dependency besides torchrl)
+        import torchrl  # noqa: F401
+    except ImportError as exc:
+        res = RowResult()
+        res.entries.append(Entry("torchrl", "NCSTorchRLEnv vs PettingZooWrapper", ours=None,
+                                 unit="agent-steps/s", target="reported",
+                                 skipped=f"torchrl not installed ({exc}): pip install -e "
+                                         "'.[torchrl]'"))  # fmt: skip
+        res.notes.append("torchrl not installed: row skipped")
+        return res
     from benchmarks.torchrl_rows import row_torchrl as row
 
     return row(s)

@@ -6,6 +6,7 @@ only that every row ran and reported finite numbers.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import os
@@ -50,7 +51,9 @@ def test_quick_suite_writes_every_row_with_finite_numbers(tmp_path):
         for e in row["entries"]:
             if e.get("skipped"):
                 ppo_missing = name == "ppo" and "train.vecenv not available" in e["skipped"]
-                assert (name, e["case"]) in MAY_SKIP or ppo_missing, e
+                torchrl_missing = (name == "torchrl" and "torchrl not installed" in e["skipped"]
+                                   and importlib.util.find_spec("torchrl") is None)
+                assert (name, e["case"]) in MAY_SKIP or ppo_missing or torchrl_missing, e
                 continue
             assert _finite(e["ours"]), e
             if e.get("peer"):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from train.evaluate import evaluate
 
@@ -166,7 +167,6 @@ def test_es_on_a_native_base_starts_at_it_and_its_file_acts_natively(tmp_path):
 
 
 def test_a_native_residual_names_what_it_needs():
-    import pytest
 
     from agents.torch_policy import NativeResidual
     from agents.base import PolicyModeError
@@ -181,3 +181,51 @@ def test_a_native_residual_names_what_it_needs():
         res.bind(NCSCore(1, action_mode="broadcast", trigger=res.trigger.__class__(0.02)))
     with pytest.raises(ValueError, match="--native: needs --base"):
         train(ESConfig(native=True, run_dir="/nonexistent"), log=lambda _: None)
+
+
+def test_a_priced_native_base_runs_each_anchor_at_its_price_and_interpolates_between():
+    from agents.base import Policy
+    from agents.torch_policy import NativeResidual
+    from navenv.env_core import NCSCore
+    from train.evaluate import run_episodes
+
+    # Anchor prices that float32 observations hold exactly.
+    lo, hi = "combined:0.01,0.2,0.4,0.04", "combined:0.03,0.3,0.6,0"
+    res = NativeResidual(f"priced:0.125={lo};1={hi}", 1.0)
+
+    class Zero(Policy):
+        modes = ("broadcast",)
+
+        def bind(self, env):
+            super().bind(env)
+            res.bind(env)
+            return self
+
+        def _act(self, obs, state):
+            return res.apply(np.zeros(obs.shape[:2]), obs)
+
+    def returns(price, policy=None, trigger=None):
+        core = NCSCore(3, autoreset=False, action_mode="broadcast", horizon=2.0,
+                       trigger=trigger or res.trigger, comm_cost=price, observe_comm_cost=True)
+        return run_episodes(policy or Zero(), core, 900_000)["return_mean"]
+
+    for price, rule in ((0.125, lo), (1.0, hi)):
+        np.testing.assert_array_equal(returns(price), returns(price, make_rule(rule),
+                                                              make_rule(rule).trigger))
+    core = NCSCore(1, action_mode="broadcast", trigger=res.trigger, comm_cost=0.125 ** 0.5,
+                   observe_comm_cost=True)  # fmt: skip
+    res.bind(core)
+    obs, _ = core.reset(seed=0)
+    rows = res.base_rows(obs)[0, 0]
+    mid = [0.01 ** 0.5 * 0.03 ** 0.5, 0.2 ** 0.5 * 0.3 ** 0.5, 0.4 ** 0.5 * 0.6 ** 0.5, 0.02]
+    np.testing.assert_allclose(rows, mid, rtol=1e-6)  # sigma 0.04 and 0: linearly
+    with pytest.raises(Exception, match="observe_comm_cost"):
+        res.bind(NCSCore(1, action_mode="broadcast", trigger=res.trigger))
+    with pytest.raises(Exception, match="one of them"):
+        NativeResidual("priced:0.1=event:0.02;1=combined:0.03,0.3,0.6,0", 1.0)
+
+
+def make_rule(name):
+    from agents.spec import make_policy
+
+    return make_policy(name)

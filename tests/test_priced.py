@@ -74,6 +74,23 @@ def test_built_from_the_front_by_training_return():
     assert same.count("=") == 2
 
 
+def test_the_native_anchors_are_the_fronts_combined_native_points():
+    # The base of train.es --native: one family, so that the env runs one trigger kind.
+    from agents.torch_policy import NativeResidual
+
+    kw = {"scenario": "paper"}
+    front = load_front(default_front_path(kw), kw)
+    native = threshold_points(front, "native", "combined")
+    assert native and all(p["policy"].startswith("combined:") for p in native)
+    tuned_native = {e["policy"].removesuffix("@native") for e in front["curves"]["tuned"]
+                    if e["policy"].startswith("combined:") and e["policy"].endswith("@native")}
+    assert tuned_native <= {p["policy"] for p in native}
+    name = priced_name(front, [0.05, 0.5, 5.0], 0.05, 1.0, native=True)
+    res = NativeResidual(name, 1.0)
+    assert res.priced.rules[0].name == best_at(native, 0.05, 0.05, 1.0)["policy"]
+    assert {type(t).__name__ for t in res.anchors} == {"Combined"}
+
+
 def test_a_residual_es_over_it_saves_a_policy_that_loads_and_acts(tmp_path):
     from agents.priced import PricedRule
     from agents.torch_policy import TorchPolicy

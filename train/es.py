@@ -213,7 +213,7 @@ class _Population(Policy):
             z = np.concatenate([z, oracle_features(b, state, self.oracle)], axis=-1)
         out = self.mlp(self.theta, z.reshape(P, (B // P) * N, z.shape[-1])).reshape(B, N, -1)
         if self.native:
-            return self.base.apply(np.tanh(out[..., 0]))
+            return self.base.apply(np.tanh(out[..., 0]), obs)
         base = self.base.thresholds(obs) if self.base is not None else np.full((B, N), self.mid)
         eps = base * np.exp(self.scale * np.tanh(out[..., 0]))
         action = b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))

@@ -8,6 +8,10 @@ per-degree ones included) with the best *training* return at that price, and pri
 error)`` (``train.planner``), so the best point at ``c`` minimises ``error + c dp / w * rate``.
 Held-out episodes are not read.
 
+With ``--native`` the anchors are the front's ``combined@native`` points instead (one family,
+so that the env runs one trigger whose parameters each copy interpolates at its price), the
+base of ``train.es --native`` (``agents.torch_policy.NativeResidual``).
+
     python -m train.es --base "$(python -m train.priced_base --price-range 0.02 20)" \\
         --env-kwargs '{"observe_age": true, "comm_cost": [0.02, 20], "observe_comm_cost": true}' \\
         --fitness episode-rank ...
@@ -25,20 +29,22 @@ from train.front import default_front_path, load_front
 __all__ = ["best_at", "main", "priced_name", "threshold_points"]
 
 
-def threshold_points(front: dict) -> list[dict]:
-    """The front file's threshold-mode points, ``{"policy", "rate", "error"}`` (training
-    numbers), without ``@threshold`` in the names; one entry per name."""
+def threshold_points(front: dict, mode: str = "threshold", family: str = "") -> list[dict]:
+    """The front file's points held at decision instants (``mode="threshold"``) or run
+    natively (``"native"``), of every family or of ``family`` only: ``{"policy", "rate",
+    "error"}`` (training numbers), without ``@MODE`` in the names; one entry per name."""
     out = {}
+    tail = f"@{mode}"
     for key, pts in front["families"].items():
         space = key.split("/")[0]  # "combined@threshold/degree": one set per degree class
-        if space.endswith("@threshold"):
+        if space.endswith(tail) and family in ("", space.split("@")[0]):
             for p in pts:
                 name = policy_name(FAMILIES[space], np.asarray(p["params"]))
                 out[name] = (p["rate"], p["error"])
     for e in front["curves"]["tuned"]:
-        if e["policy"].endswith("@threshold"):
+        if e["policy"].endswith(tail) and family in ("", e["policy"].split(":")[0]):
             out[e["policy"]] = (e["train"]["rate"], e["train"]["error"])
-    return [{"policy": k.removesuffix("@threshold"), "rate": r, "error": err}
+    return [{"policy": k.removesuffix(tail), "rate": r, "error": err}
             for k, (r, err) in out.items()]  # fmt: skip
 
 
@@ -49,12 +55,16 @@ def best_at(points: list[dict], price: float, decision_period: float,
     return min(points, key=lambda p: p["error"] + lam * p["rate"])
 
 
-def priced_name(front: dict, prices, decision_period: float, error_weight: float) -> str:
-    """The ``priced:`` name of the best point at each price; an anchor whose neighbours on both
-    sides hold its rule is dropped (it changes nothing)."""
-    points = threshold_points(front)
+def priced_name(front: dict, prices, decision_period: float, error_weight: float, *,
+                native: bool = False) -> str:  # fmt: skip
+    """The ``priced:`` name of the best point at each price (``native``: of the
+    ``combined@native`` points); an anchor whose neighbours on both sides hold its rule is
+    dropped (it changes nothing)."""
+    points = (threshold_points(front, "native", "combined") if native
+              else threshold_points(front))  # fmt: skip
     if not points:
-        raise ValueError("the front file has no threshold-mode point")
+        raise ValueError("the front file has no " + ("combined@native" if native else
+                                                     "threshold-mode") + " point")
     prices = sorted(float(c) for c in prices)
     rules = [best_at(points, c, decision_period, error_weight)["policy"] for c in prices]
     keep = [k for k in range(len(rules))
@@ -73,6 +83,8 @@ def main(argv=None) -> str:
     ap.add_argument("--price-range", type=float, nargs=2, default=(0.02, 20.0),
                     metavar=("LO", "HI"))
     ap.add_argument("--anchors", type=int, default=9, help="log-spaced anchor prices (9)")
+    ap.add_argument("--native", action="store_true",
+                    help="anchors from the combined@native points (for train.es --native)")
     args = ap.parse_args(argv)
     lo, hi = args.price_range
     if not 0 < lo < hi or args.anchors < 1:
@@ -81,7 +93,8 @@ def main(argv=None) -> str:
     front = load_front(args.front or default_front_path(env_kwargs), env_kwargs)
     cfg = NCSCore(1, **env_kwargs).cfg
     prices = np.geomspace(lo, hi, args.anchors) if args.anchors > 1 else [lo]
-    name = priced_name(front, prices, cfg.decision_period, cfg.error_weight)
+    name = priced_name(front, prices, cfg.decision_period, cfg.error_weight,
+                       native=args.native)  # fmt: skip
     print(name)
     return name
 
