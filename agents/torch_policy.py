@@ -73,11 +73,15 @@ class Residual:
         return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
 
 
-#: The parameters of each gap-threshold family that set its threshold's level: multiplying them
-#: by ``f`` multiplies ``eps_i(t)`` by ``f`` at every instant (the others, ``alpha``, shape it
-#: in time). ``Event`` has the one column of its firing level.
-LEVEL_PARAMS = {"Event": None, "DecayingEvent": ("c0", "c1"), "StateEvent": ("eps0", "sigma"),
-                "Combined": ("c0", "c1", "sigma")}
+#: The parameters of each family that set its threshold's level, with their power: multiplying
+#: them by ``f ** power`` multiplies the gap at which it fires by ``f`` (for a gap threshold,
+#: ``eps_i(t)`` by ``f`` at every instant; the others, ``alpha``, ``theta``, ..., shape it in
+#: time). ``Event`` has the one column of its firing level. ``Dynamic``'s static condition
+#: ``sigma q / 4 + d c0^2 - d ||e||^2`` is then ``f^2 (sigma q / 4 + d c0^2) - d ||e||^2``; its
+#: internal variable keeps its course (``set_trigger_params(..., keep_state=True)``).
+LEVEL_PARAMS = {"Event": {"level": 1}, "DecayingEvent": {"c0": 1, "c1": 1},
+                "StateEvent": {"eps0": 1, "sigma": 1}, "Combined": {"c0": 1, "c1": 1, "sigma": 1},
+                "Dynamic": {"c0": 1, "sigma": 2}}
 
 
 class NativeResidual:
@@ -105,13 +109,15 @@ class NativeResidual:
         self.scale = float(scale)
         pol = make_policy(base.split("@")[0])
         self.priced = pol if isinstance(pol, PricedRule) else None
+        if self.priced is None and not hasattr(pol, "trigger"):
+            raise InvalidArgumentError(f"native residual base {base[:80]!r}: not an analytic rule")
         rules = [r.trigger for r in pol.rules] if self.priced else [getattr(pol, "trigger", None)]
         kinds = sorted({type(t).__name__ for t in rules})
         if len(kinds) != 1 or kinds[0] not in LEVEL_PARAMS:
             raise InvalidArgumentError(
-                f"native residual base {base[:80]!r}: needs an event, decaying, state or "
-                f"combined rule (a priced one with every anchor of one of them), whose "
-                f"threshold level a factor scales (got {', '.join(kinds)})"
+                f"native residual base {base[:80]!r}: needs an event, decaying, state, "
+                f"combined or dynamic rule (a priced one with every anchor of one of them), "
+                f"whose threshold level a factor scales (got {', '.join(kinds)})"
             )
         self.anchors = rules
         self.trigger = rules[0]
@@ -132,7 +138,7 @@ class NativeResidual:
             self.priced._check_binding(Binding.from_core(core))
         names = getattr(self.trigger, "PARAMS", None) or ("level",)
         self.rows = np.stack([t.params(core.N)[:, : len(names)] for t in self.anchors])
-        self.mask = np.array([self.level is None or k in self.level for k in names])
+        self.power = np.array([float(self.level.get(k, 0)) for k in names])
         self.layout = core.layout
         self.core = core
 
@@ -163,7 +169,7 @@ class NativeResidual:
         forced)."""
         rows = self.base_rows(obs)
         f = np.exp(self.scale * np.asarray(a, dtype=np.float64))[..., None]
-        self.core.set_trigger_params(np.where(self.mask, rows * f, rows))
+        self.core.set_trigger_params(rows * f ** self.power, keep_state=True)
         return np.zeros(np.shape(a), dtype=np.int64)
 
 

@@ -822,12 +822,14 @@ class NCSCore:
             else:
                 obs[copies, :, sl] = v[copies]
 
-    def set_trigger_params(self, params) -> None:
+    def set_trigger_params(self, params, *, keep_state: bool = False) -> None:
         """Parameters of broadcast mode's base trigger per copy: ``params`` (N, k) or
         (B, N, k) in the order of the trigger's ``PARAMS`` (``trigger.params(N)`` for one
         copy), so that the copies of one core can run different points of a family. They apply
         now and at every later reset; the dynamic trigger's internal variable restarts at its
-        ``eta0``."""
+        ``eta0``, unless ``keep_state``: then a running episode keeps every trigger's internal
+        state (the rows past ``PARAMS``) and only the parameters change (a policy that adjusts
+        the rule between decisions, ``agents.torch_policy.NativeResidual``)."""
         trig = self._trigger
         if self.cfg.action_mode != "broadcast" or isinstance(trig, Never):
             raise InvalidArgumentError(
@@ -848,7 +850,14 @@ class NCSCore:
             raise InvalidArgumentError("params: every trigger parameter must be finite")
         full = trig.kernel_rows(arr) if hasattr(trig, "kernel_rows") else arr
         self._trigger_q = np.ascontiguousarray(full.reshape(self.B, -1).T)
-        if self.state is not None:
+        if self.state is None:
+            return
+        r = full.shape[-1]
+        if keep_state and r > k_user:
+            # Row i r + j of Q holds column j of agent i: write the parameter columns only.
+            rows = (np.arange(self.N)[:, None] * r + np.arange(k_user)[None, :]).ravel()
+            self.state.Q[rows] = self._trigger_q[rows]
+        else:
             self.state.Q[: self._trig_rows] = self._trigger_q
 
     # -- step ----------------------------------------------------------------------------------

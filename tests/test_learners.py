@@ -174,7 +174,7 @@ def test_a_native_residual_names_what_it_needs():
     from navenv.errors import InvalidArgumentError
     from train.es import ESConfig, train
 
-    with pytest.raises(InvalidArgumentError, match="event, decaying, state or combined"):
+    with pytest.raises(InvalidArgumentError, match="event, decaying, state, combined or dynamic"):
         NativeResidual("periodic:0.5", 1.0)
     res = NativeResidual(NATIVE_BASE, 1.0)
     with pytest.raises(PolicyModeError, match="trigger=<that rule>"):
@@ -184,7 +184,6 @@ def test_a_native_residual_names_what_it_needs():
 
 
 def test_a_priced_native_base_runs_each_anchor_at_its_price_and_interpolates_between():
-    from agents.base import Policy
     from agents.torch_policy import NativeResidual
     from navenv.env_core import NCSCore
     from train.evaluate import run_episodes
@@ -193,21 +192,10 @@ def test_a_priced_native_base_runs_each_anchor_at_its_price_and_interpolates_bet
     lo, hi = "combined:0.01,0.2,0.4,0.04", "combined:0.03,0.3,0.6,0"
     res = NativeResidual(f"priced:0.125={lo};1={hi}", 1.0)
 
-    class Zero(Policy):
-        modes = ("broadcast",)
-
-        def bind(self, env):
-            super().bind(env)
-            res.bind(env)
-            return self
-
-        def _act(self, obs, state):
-            return res.apply(np.zeros(obs.shape[:2]), obs)
-
     def returns(price, policy=None, trigger=None):
         core = NCSCore(3, autoreset=False, action_mode="broadcast", horizon=2.0,
                        trigger=trigger or res.trigger, comm_cost=price, observe_comm_cost=True)
-        return run_episodes(policy or Zero(), core, 900_000)["return_mean"]
+        return run_episodes(policy or zero_residual(res), core, 900_000)["return_mean"]
 
     for price, rule in ((0.125, lo), (1.0, hi)):
         np.testing.assert_array_equal(returns(price), returns(price, make_rule(rule),
@@ -229,3 +217,46 @@ def make_rule(name):
     from agents.spec import make_policy
 
     return make_policy(name)
+
+
+def zero_residual(res):
+    """A policy whose every factor on the native residual ``res``'s level is 1."""
+    from agents.base import Policy
+
+    class Zero(Policy):
+        modes = ("broadcast",)
+
+        def bind(self, env):
+            super().bind(env)
+            res.bind(env)
+            return self
+
+        def _act(self, obs, state):
+            return res.apply(np.zeros(obs.shape[:2]), obs)
+
+    return Zero()
+
+
+def test_a_native_residual_on_the_dynamic_rule_keeps_its_internal_variable(monkeypatch):
+    # The dynamic rule's eta runs on between decisions: a residual of factor 1 is the rule,
+    # bit for bit; restarting eta at each decision (keep_state off) is not.
+    from agents.torch_policy import NativeResidual
+    from navenv.env_core import NCSCore
+    from train.evaluate import run_episodes
+
+    name = "dynamic:0.03,0.3,1.0,1.2,0.4,0.05"
+    res = NativeResidual(name, 1.0)
+
+    def run(policy):
+        core = NCSCore(3, autoreset=False, action_mode="broadcast", horizon=2.0,
+                       trigger=res.trigger)  # fmt: skip
+        per = run_episodes(policy, core, 900_000)
+        return per["return_mean"], per["broadcast_rate"]
+
+    rule = run(make_rule(name))
+    for a, b in zip(run(zero_residual(res)), rule, strict=True):
+        np.testing.assert_array_equal(a, b)
+    set_params = NCSCore.set_trigger_params
+    monkeypatch.setattr(NCSCore, "set_trigger_params",
+                        lambda self, p, keep_state=False: set_params(self, p))
+    assert not np.array_equal(run(zero_residual(res))[0], rule[0])

@@ -10,6 +10,11 @@ exactly at it, since the MLP's output weights start at 0) or, without a base, th
 middle of ``[eps_min, eps_max]``. The MLP is deterministic, so the objective optimised is the
 one reported: the mean episode return at the env's reward weights.
 
+With ``--native`` the env runs the base rule itself (broadcast mode, its threshold checked at
+every substep) and the MLP's factor ``exp(scale * tanh(MLP))`` multiplies that rule's threshold
+level per agent until the next decision (``agents.torch_policy.NativeResidual``; a ``priced:``
+base of one family, ``train.priced_base --native``, is interpolated at each copy's price).
+
 The search is OpenAI-ES (Salimans et al. 2017) with antithetic pairs, centred ranks and Adam:
 each generation draws ``--population`` perturbations of the weights, runs every one of them on
 the same ``--episodes`` training episodes (common random numbers: the copies of one batched core,
