@@ -39,6 +39,20 @@ def test_refuses_a_policy_without_a_base():
         record("event:0.1", 2, {"horizon": 1.0})
 
 
+def test_refuses_a_native_residual_by_name(tmp_path):
+    from navenv.env_core import NCSCore
+    from train.behaviour import record
+    from train.es import MLP, ESConfig, _save
+
+    cfg = ESConfig(base="combined:0.01,0.2,0.4,0.04", native=True, hidden=[4],
+                   env_kwargs={"horizon": 1.0}, run_dir=str(tmp_path))  # fmt: skip
+    D = NCSCore(1).obs_dim
+    mlp = MLP([D, 4, 1])
+    _save(tmp_path, cfg, mlp, mlp.init(np.random.default_rng(0)), np.zeros(D), np.ones(D), D, [])
+    with pytest.raises(InvalidArgumentError, match=r"train\.es --native"):
+        record(f"torch:{tmp_path}", 2, cfg.env())
+
+
 def test_a_zero_residual_with_force_is_its_resend_rule(tmp_path):
     from navenv.env_core import NCSCore
     from train.behaviour import SIGNALS, record, summary

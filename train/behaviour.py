@@ -83,6 +83,12 @@ def record(spec: str, episodes: int = 50, env_kwargs=None, *, seed: int = BEHAVI
     from train.evaluate import run_episodes
 
     policy = make_policy(spec)
+    if getattr(policy, "native_residual", None) is not None:
+        raise InvalidArgumentError(
+            f"policy {spec!r}: a residual on a rule the env runs natively (train.es --native); "
+            "this figure reads a threshold held between decisions, which such a policy does "
+            "not set (its factor scales the native rule's level: not built here)"
+        )
     if getattr(policy, "residual", None) is None:
         raise InvalidArgumentError(
             f"policy {spec!r}: not a residual policy (train.es --base); it has no analytic "
