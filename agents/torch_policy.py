@@ -111,7 +111,7 @@ class NativeResidual:
         self.priced = pol if isinstance(pol, PricedRule) else None
         if self.priced is None and not hasattr(pol, "trigger"):
             raise InvalidArgumentError(f"native residual base {base[:80]!r}: not an analytic rule")
-        rules = [r.trigger for r in pol.rules] if self.priced else [getattr(pol, "trigger", None)]
+        rules = [r.trigger for r in pol.rules] if self.priced else [pol.trigger]
         kinds = sorted({type(t).__name__ for t in rules})
         if len(kinds) != 1 or kinds[0] not in LEVEL_PARAMS:
             raise InvalidArgumentError(
@@ -137,7 +137,7 @@ class NativeResidual:
         if self.priced is not None:
             self.priced._check_binding(Binding.from_core(core))
         names = getattr(self.trigger, "PARAMS", None) or ("level",)
-        self.rows = np.stack([t.params(core.N)[:, : len(names)] for t in self.anchors])
+        self.rows = np.stack([t.user_params(core.N) for t in self.anchors])
         self.power = np.array([float(self.level.get(k, 0)) for k in names])
         self.layout = core.layout
         self.core = core

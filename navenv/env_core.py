@@ -836,8 +836,7 @@ class NCSCore:
                 "set_trigger_params: the core has no base trigger; make it with "
                 "action_mode='broadcast' and trigger=..."
             )
-        rows = trig.params(self.N)
-        k_user = len(getattr(trig, "PARAMS", ())) or rows.shape[1]
+        k_user = trig.user_params(self.N).shape[1]
         arr = np.asarray(params, dtype=np.float64)
         if arr.shape == (self.N, k_user):
             arr = np.broadcast_to(arr, (self.B, self.N, k_user))

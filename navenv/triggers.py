@@ -153,6 +153,13 @@ class Trigger:
         """The integrator's rows of Q for this trigger, (N, k): one row per agent."""
         return np.zeros((N, 0))
 
+    def user_params(self, N: int) -> np.ndarray:
+        """(N, k): the parameters as ``NCSCore.set_trigger_params`` takes them, the columns of
+        ``PARAMS`` (``params(N)`` without an internal state's rows), or every column for a
+        rule without ``PARAMS``."""
+        rows = self.params(N)
+        return rows[:, : len(getattr(self, "PARAMS", ())) or rows.shape[1]]
+
     @classmethod
     def kernel_rows(cls, values: np.ndarray) -> np.ndarray:
         """The integrator's rows (..., N, k) from parameter values (..., N, len(PARAMS)) in the

@@ -198,7 +198,9 @@ class _Population(Policy):
         self.oracle = oracle
         self.needs_state = bool(oracle)
         self.force_timeout = force_timeout
-        self.native = hasattr(base, "apply")
+        from agents.torch_policy import NativeResidual
+
+        self.native = isinstance(base, NativeResidual)
         self.modes = (("broadcast",) if self.native else ("threshold",) if force_timeout is None
                       else ("threshold_force",))  # fmt: skip
 

@@ -422,16 +422,10 @@ def _shared_groups(policies: list, modes: list, N: int) -> list[list[int]]:
         elif (trig is not None and mode == "native" and trig.rule_address() == 0
               and trig.derivative_address() == 0):
             rows = trig.params(N)
-            if np.array_equal(type(trig).kernel_rows(_user_params(trig, N)), rows):
+            if np.array_equal(type(trig).kernel_rows(trig.user_params(N)), rows):
                 key = (type(trig), trig.kind, trig.every, rows.shape)
         groups.setdefault(key, []).append(k)
     return list(groups.values())
-
-
-def _user_params(trig, N: int) -> np.ndarray:
-    # The values ``NCSCore.set_trigger_params`` takes: the columns of PARAMS (all rows without).
-    rows = trig.params(N)
-    return rows[:, : len(getattr(trig, "PARAMS", ())) or rows.shape[1]]
 
 
 class _Stacked(Policy):
@@ -461,7 +455,7 @@ def _run_shared(pols: list, mode: str, episodes: int, seed: int, threads: int,
     if mode == "native":
         core = NCSCore(P * episodes, autoreset=False, threads=threads,
                        **first.native_env_kwargs(), **env_kwargs)  # fmt: skip
-        core.set_trigger_params(np.repeat(np.stack([_user_params(p.trigger, N) for p in pols]),
+        core.set_trigger_params(np.repeat(np.stack([p.trigger.user_params(N) for p in pols]),
                                           episodes, axis=0))  # fmt: skip
         actor = first  # bound natively: the env runs every copy's rule, it adds no broadcast
     else:
