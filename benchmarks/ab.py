@@ -6,9 +6,9 @@ process of each tree in turn (A B A B ...), so a burst of load from the machine'
 hits both sides. Printed: every pair and the median of each side.
 
 - core (default): ``navenv.simulator.advance`` of the core row (paper scenario, B = 1024,
-  500 substeps, Never and Event(0.4), one and two threads), best of 8 per process, in
-  agent-substeps/s, with both trees' generated steps compiled first (``NAVENV_SPECIALISE=0``
-  in the environment compares the generic kernels);
+  500 substeps, Never, Event(0.4) and a dynamic rule, one and two threads), best of 8 per
+  process, in agent-substeps/s, with both trees' generated steps compiled first
+  (``NAVENV_SPECIALISE=0`` in the environment compares the generic kernels);
 - ``--one``: one copy, what ``simulate`` and a one-copy env run: ``navenv.simulate`` of the
   paper scenario for 10 s with Never and Event(0.4) in runs/s, and 200 steps of a one-copy
   ``NCSCore`` (threshold 0.4) in steps/s, best of 8 per process after the same one-off compile;
@@ -16,9 +16,10 @@ hits both sides. Printed: every pair and the median of each side.
   --what all``'s measurement) with empty numba and step caches, in seconds of CPU;
 - ``--threads``: small calls with threads, what an env step of B copies runs (50 substeps,
   B = 16 to 1024, one and two threads), in copy-substeps/s;
-- ``--digests``: sha256 of results (``simulate``, batched runs of four triggers with 1-3
-  threads and recorded, the env with and without a lossy channel with acknowledgements), one
-  process per tree: each printed as the same or DIFFERENT.
+- ``--digests``: sha256 of results (``simulate`` with the event and the dynamic rule, batched
+  runs of five triggers with 1-3 threads and recorded, the env with and without a lossy channel
+  with acknowledgements, and with the dynamic rule natively), one process per tree: each
+  printed as the same or DIFFERENT.
 
 The measuring code is passed to each process as text, so it runs alike in a tree that does not
 have this file.
@@ -51,7 +52,8 @@ x0 = rng.uniform(-5, 5, (B, N, net.n))
 unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
 force = np.ones((N, B), dtype=np.bool_)
 out = {}
-for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4))):
+for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4)),
+                   ("Dynamic(0.02,0.5,1,2,0.5,0.1)", T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1))):
     for threads in (1, 2):
         best = float("inf")
         for _ in range(8):
@@ -142,17 +144,31 @@ def digest(arrays):
 out = {}
 traj = navenv.simulate(paper(), T.Event(0.2), np.linspace(-3, 3, 4), 3.0, seed=7)
 out["simulate"] = digest([traj.t, traj.navigator.x, traj.real.x, traj.real.y])
+dyn = T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1)
+traj = navenv.simulate(paper(), dyn, np.linspace(-3, 3, 4), 3.0, seed=7)
+out["simulate, Dynamic"] = digest([traj.t, traj.navigator.x, traj.real.x, traj.real.y])
+
+
+def documented_q(st, trig):
+    # Q without rows a tree may add after a trigger's first eight per agent (a cache).
+    k = trig.params(4).shape[1]
+    head = st.Q[: 4 * k].reshape(4, k, -1)[:, :8].reshape(-1, st.Q.shape[1])
+    return [head, st.Q[4 * k:]]
+
+
 net, B = paper(), 7
 x0 = np.random.default_rng(5).uniform(-5, 5, (B, 4, 1))
 unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
-for trig in (T.Event(0.2), T.Centralized(0.2), T.Periodic(0.3), T.Combined(0.01, 0.2, 0.5, 0.03)):
+for trig in (T.Event(0.2), T.Centralized(0.2), T.Periodic(0.3), T.Combined(0.01, 0.2, 0.5, 0.03),
+             dyn):
     for threads, record in ((1, False), (2, False), (3, False), (2, True)):
         st = initial_state(net, x0, unc, trig.params(4).size)
         set_trigger(st, trig, 4)
         c, rec, _ = advance(net, st, 3000, 1e-3, trig, force=np.ones((4, B), bool),
                             threads=threads, record=record)
         out[f"{type(trig).__name__} batch, {threads} thread(s), record {record}"] = digest(
-            [st.X, st.H, st.Q, c.bcount, c.acc, c.acc_agent] + ([rec] if record else []))
+            [st.X, st.H, *documented_q(st, trig), c.bcount, c.acc, c.acc_agent]
+            + ([rec] if record else []))
 for channel in (None, "delay:0.05+bernoulli:0.3+acks"):
     for threads in (1, 2):
         core = NCSCore(6, autoreset=True, action_mode="threshold", threads=threads,
@@ -163,6 +179,13 @@ for channel in (None, "delay:0.05+bernoulli:0.3+acks"):
             o, r, *_ = core.step(rng.uniform(0.01, 0.5, (6, core.N)))
             parts += [o, r]
         out[f"env, channel {channel}, {threads} thread(s)"] = digest(parts)
+core = NCSCore(6, autoreset=True, action_mode="broadcast", trigger=dyn)
+core.reset(seed=11)
+rng, parts = np.random.default_rng(3), []
+for _ in range(60):
+    o, r, *_ = core.step(rng.uniform(size=(6, core.N)) < 0.05)
+    parts += [o, r]
+out["env, Dynamic natively"] = digest(parts)
 print(json.dumps(out))
 """
 

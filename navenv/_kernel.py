@@ -171,7 +171,7 @@ Channel = namedtuple("Channel", "chan CF CI")
 #: The work arrays of a call (``_setup``): ``Xn`` a stepped state, ``K`` its RK4 stages, ``Xs``,
 #: ``W``, ``ts`` and ``tb`` rk4's stage state, workspace and times and the pieces' start times,
 #: ``scr`` the generated batched step's block; for the trigger and the event locator ``PHI``
-#: (N, B) the trigger functions, ``G`` (3, B), ``tt`` (B) the instants they are taken at, ``ok``
+#: (N, B) the trigger functions, ``G`` (7, B) scratch, ``tt`` (B) the instants they are taken at, ``ok``
 #: (B) the finite check, ``cand`` (N) the candidate agents, ``every`` = arange(N) and ``Kn``
 #: (5, n + p) a navigator's stages.
 Scratch = namedtuple("Scratch", "Xn K Xs W ts tb scr PHI G tt ok cand every Kn")
@@ -220,10 +220,16 @@ RESEND_ROWS = 3
 
 # Rows of Q per agent for TRIG_DYNAMIC: the parameters c0, sigma, theta, beta, delta, eta0, then
 # the internal variable eta at the start of the current piece and at the end of the piece being
-# tried (``_dynamic_eta`` writes the latter, ``_accept_eta`` makes it the former).
-DYN_ROWS = 8
+# tried (``_dynamic_eta`` writes the latter, ``_accept_state`` makes it the former), then a
+# cache of the five exponentials of a piece, which depend only on beta h: the beta h they were
+# taken at (DYN_BEH; -1 for none yet), exp(-beta h (1 - x_k)) at the four Gauss-Legendre nodes
+# and exp(-beta h). Pieces are whole substeps nearly always, so the cache spares five exp calls
+# per agent and substep (a fifth of the rule's time) and gives the same numbers.
+DYN_ROWS = 14
 DYN_ETA = 6
 DYN_TRIAL = 7
+DYN_BEH = 8
+DYN_EXP = 9
 # Gauss-Legendre nodes and weights on [0, 1] (four points) for the integral of eta's forcing.
 _GL_T1 = math.sqrt(3.0 / 7.0 - 2.0 / 7.0 * math.sqrt(6.0 / 5.0))
 _GL_T2 = math.sqrt(3.0 / 7.0 + 2.0 / 7.0 * math.sqrt(6.0 / 5.0))
@@ -607,7 +613,7 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
     Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy), for
     the agents ``agents[:na]`` (every rule but the centralized one is local: the locator asks
     only for the agents that can cross; the centralized rule always sets every agent's row).
-    ``G`` is scratch of shape (3, B). Inlined where it is used: a call passes its arguments (the
+    ``G`` is scratch of shape (3, B) or more. Inlined where it is used: a call passes its arguments (the
     18 arrays of ``net`` among them) by value, ~120 ns for one copy, more than the check.
     """
     Cm, indptr, src, w = net.C, net.indptr, net.src, net.w
@@ -665,21 +671,9 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                 thr = Q[r, b] + Q[r + 1, b] * math.exp(-Q[r + 2, b] * tt[b]) + Q[r + 3, b] * lv
                 PHI[i, b] = G[0, b] - thr
     elif kind == TRIG_DYNAMIC:
-        o_held = held_offsets(N, m, d)[4]
-        for j in range(na):
-            i = agents[j]
-            deg = _degree(indptr, w, i)
-            for b in range(b0, b0 + nb):
-                r = qo + DYN_ROWS * i
-                e2 = 0.0
-                for c in range(m):
-                    g = _ys(X, Cm, i, c, d, o_xs, n, b) - H[o_own + i * m + c, b]
-                    e2 += g * g
-                q = _held_spread(i, b, H, indptr, w, m, o_own, o_held)
-                c0 = Q[r, b]
-                # theta (d ||e||^2 - sigma q / 4 - d c0^2) >= eta, eta at the end of the piece.
-                PHI[i, b] = (Q[r + 2, b] * (deg * e2 - 0.25 * Q[r + 1, b] * q - deg * c0 * c0)
-                             - Q[r + DYN_TRIAL, b])
+        # A call, not inlined, as the plug-in's (one body, not three inlined copies).
+        _dynamic_phi(X, H, Q, np.int64(b0), np.int64(nb), Cm, indptr, w, dims, qo, PHI, G,
+                     agents, na)
     elif kind == TRIG_PLUGIN:
         # A call, not inlined: the branch would add its body to each of the three inlined
         # copies of this function (about 10 s of cold compile) for the triggers that use it.
@@ -710,6 +704,25 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                 PHI[i, b] = val
 
 
+
+
+@jit()
+def _dynamic_phi(X, H, Q, b0, nb, Cm, indptr, w, dims, qo, PHI, G, agents, na):
+    """``trigger_phi`` of TRIG_DYNAMIC: theta (d ||e||^2 - sigma q / 4 - d c0^2) - eta, eta at
+    the end of the piece (its trial slot)."""
+    N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
+    o_xs = local_offsets(n, m, p)[2]
+    o_own, o_held = held_offsets(N, m, d)[0], held_offsets(N, m, d)[4]
+    for j in range(na):
+        i = agents[j]
+        deg = _degree(indptr, w, i)
+        r = qo + DYN_ROWS * i
+        _spread_range(H, indptr, w, i, m, o_own, o_held, b0, nb, G, 2)
+        _gap_sq_range(X, H, Cm, i, n, m, d, o_xs, o_own, b0, nb, G, 0)
+        for b in range(b0, b0 + nb):
+            c0 = Q[r, b]
+            PHI[i, b] = (Q[r + 2, b] * (deg * G[0, b] - 0.25 * Q[r + 1, b] * G[2, b]
+                                        - deg * c0 * c0) - Q[r + DYN_TRIAL, b])
 
 
 @jit()
@@ -857,8 +870,45 @@ def _held_spread(i, b, H, indptr, w, m, o_own, o_held):
     return q
 
 
+@jit(inline="always")
+def _spread_range(H, indptr, w, i, m, o_own, o_held, b0, nb, G, row):
+    # G[row, b] = _held_spread(i, b, ...) for copies b0 .. b0 + nb - 1, the same operations in
+    # the same order (G[row + 1] is scratch), with the loops over copies innermost so that they
+    # vectorise.
+    for b in range(b0, b0 + nb):
+        G[row, b] = 0.0
+    for e in range(indptr[i], indptr[i + 1]):
+        for b in range(b0, b0 + nb):
+            G[row + 1, b] = 0.0
+        for c in range(m):
+            for b in range(b0, b0 + nb):
+                g = H[o_own + i * m + c, b] - H[o_held + e * m + c, b]
+                G[row + 1, b] += g * g
+        for b in range(b0, b0 + nb):
+            G[row, b] += w[e] * G[row + 1, b]
+
+
+@jit(inline="always")
+def _gap_sq_range(X, H, Cm, i, n, m, d, o_xs, o_own, b0, nb, G, row):
+    # G[row, b] = ||y_s,i - own_i||_2^2 for copies b0 .. b0 + nb - 1 (G[row + 1] is scratch),
+    # each component by ``_ys``'s operations, vectorised as ``_gap_range``.
+    for b in range(b0, b0 + nb):
+        G[row, b] = 0.0
+    for c in range(m):
+        for b in range(b0, b0 + nb):
+            G[row + 1, b] = 0.0
+        for k in range(n):
+            cc = Cm[i, c, k]
+            x = i * d + o_xs + k
+            for b in range(b0, b0 + nb):
+                G[row + 1, b] += cc * X[x, b]
+        for b in range(b0, b0 + nb):
+            g = G[row + 1, b] - H[o_own + i * m + c, b]
+            G[row, b] += g * g
+
+
 @jit()
-def _dynamic_eta(X0, X1, h, H, Q, b0, nb, net, dims, qo, agents, na):
+def _dynamic_eta(X0, X1, h, H, Q, G, b0, nb, net, dims, qo, agents, na):
     """Q[eta trial of agent i, b] = the dynamic trigger's eta_i after a piece of length h that
     goes from X0 (where eta_i is Q[eta]) to X1, for the agents ``agents[:na]``.
 
@@ -873,36 +923,60 @@ def _dynamic_eta(X0, X1, h, H, Q, b0, nb, net, dims, qo, agents, na):
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     o_xs = local_offsets(n, m, p)[2]
     o_own, o_held = held_offsets(N, m, d)[0], held_offsets(N, m, d)[4]
+    # G's rows: 0-2 the coefficients a0, a1, a2 below, 3-4 the two navigator outputs, 5-6 the
+    # held spread (and its scratch). Each copy's numbers are those of the scalar loop, which the
+    # loops over copies only reorder across copies.
     for j in range(na):
         i = agents[j]
+        r = qo + DYN_ROWS * i
+        if h == 0.0:
+            for b in range(b0, b0 + nb):
+                Q[r + DYN_TRIAL, b] = Q[r + DYN_ETA, b]
+            continue
         deg = _degree(indptr, w, i)
+        # ||e(x)||^2 = a0 + 2 a1 x + a2 x^2 along the piece, x in [0, 1].
         for b in range(b0, b0 + nb):
-            r = qo + DYN_ROWS * i
-            eta = Q[r + DYN_ETA, b]
-            if h == 0.0:
-                Q[r + DYN_TRIAL, b] = eta
-                continue
-            # ||e(x)||^2 = a0 + 2 a1 x + a2 x^2 along the piece, x in [0, 1].
-            a0 = 0.0
-            a1 = 0.0
-            a2 = 0.0
-            for c in range(m):
+            G[0, b] = 0.0
+            G[1, b] = 0.0
+            G[2, b] = 0.0
+        for c in range(m):
+            for b in range(b0, b0 + nb):
+                G[3, b] = 0.0
+                G[4, b] = 0.0
+            for k in range(n):
+                cc = Cm[i, c, k]
+                x = i * d + o_xs + k
+                for b in range(b0, b0 + nb):
+                    G[3, b] += cc * X0[x, b]
+                    G[4, b] += cc * X1[x, b]
+            for b in range(b0, b0 + nb):
                 own = H[o_own + i * m + c, b]
-                g0 = _ys(X0, Cm, i, c, d, o_xs, n, b) - own
-                dg = _ys(X1, Cm, i, c, d, o_xs, n, b) - own - g0
-                a0 += g0 * g0
-                a1 += g0 * dg
-                a2 += dg * dg
+                g0 = G[3, b] - own
+                dg = G[4, b] - own - g0
+                G[0, b] += g0 * g0
+                G[1, b] += g0 * dg
+                G[2, b] += dg * dg
+        _spread_range(H, indptr, w, i, m, o_own, o_held, b0, nb, G, 5)
+        for b in range(b0, b0 + nb):
             c0 = Q[r, b]
-            base = 0.25 * Q[r + 1, b] * _held_spread(i, b, H, indptr, w, m, o_own, o_held)
+            base = 0.25 * Q[r + 1, b] * G[5, b]
             base += deg * c0 * c0
             beh = Q[r + 3, b] * h
+            if beh != Q[r + DYN_BEH, b]:
+                Q[r + DYN_BEH, b] = beh
+                for k in range(4):
+                    Q[r + DYN_EXP + k, b] = math.exp(-beh * (1.0 - GL_NODES[k]))
+                Q[r + DYN_EXP + 4, b] = math.exp(-beh)
+            a0 = G[0, b]
+            a1 = G[1, b]
+            a2 = G[2, b]
             acc = 0.0
             for k in range(4):
                 x = GL_NODES[k]
                 S = base - deg * (a0 + x * (2.0 * a1 + x * a2))
-                acc += GL_WEIGHTS[k] * math.exp(-beh * (1.0 - x)) * S
-            Q[r + DYN_TRIAL, b] = math.exp(-beh) * eta + Q[r + 4, b] * h * acc
+                acc += GL_WEIGHTS[k] * Q[r + DYN_EXP + k, b] * S
+            Q[r + DYN_TRIAL, b] = (Q[r + DYN_EXP + 4, b] * Q[r + DYN_ETA, b]
+                                   + Q[r + 4, b] * h * acc)
 
 
 @jit(inline="always")
@@ -912,11 +986,11 @@ def _stateful(trig):
 
 
 @jit(inline="always")
-def _trial_state(tb, X0, X1, h, H, Q, b0, nb, net, dims, trig, agents, na):
+def _trial_state(tb, X0, X1, h, H, Q, G, b0, nb, net, dims, trig, agents, na):
     # The internal state's trial slot after a piece of length h from X0 (at time tb[b], where
-    # the state is its current slot) to X1.
+    # the state is its current slot) to X1. ``G``: scratch of 7 rows.
     if trig[0] == TRIG_DYNAMIC:
-        _dynamic_eta(X0, X1, h, H, Q, b0, nb, net, dims, trig[1], agents, na)
+        _dynamic_eta(X0, X1, h, H, Q, G, b0, nb, net, dims, trig[1], agents, na)
     else:
         _plugin_state(tb, X0, X1, h, H, Q, b0, nb, net, dims, trig, agents, na)
 
@@ -1236,7 +1310,7 @@ def _receiver(indptr, e, N):
 @jit(inline="always")
 def _errors(X, b0, nb, dims, Cm, E, G):
     """Per copy: E[0, b] = max_i ||y_s - y_id||_inf, E[1, b] = max_i ||y - y_s||_inf, and the
-    per-agent values in E[2 + i, b] and E[2 + N + i, b]. ``G`` (3, B) is scratch: the outputs
+    per-agent values in E[2 + i, b] and E[2 + N + i, b]. ``G`` (3+, B) is scratch: the outputs
     are summed there so that every loop over copies is innermost and branch-free."""
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
     lo = local_offsets(n, m, p)
@@ -1454,7 +1528,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, state, net, dims, terms, 
                 _navigators_step(b, h, X, Xn, H, net, dims, every, N, Kn)
             if stateful:
                 tb[b] = t  # the piece's start, for a plug-in's state
-                _trial_state(tb, X, Xn, h, H, Q, b, ONE, net, dims, trig, every, N)
+                _trial_state(tb, X, Xn, h, H, Q, G, b, ONE, net, dims, trig, every, N)
             gc = _phi_at(t + h, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
             if gc != gc:
                 return False  # only a non-finite navigator makes a trigger function NaN
@@ -1479,7 +1553,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, state, net, dims, terms, 
                 if not ok[b]:
                     return False
             if stateful:
-                _trial_state(tb, X, Xn, h, H, Q, b, ONE, net, dims, trig, every, N)
+                _trial_state(tb, X, Xn, h, H, Q, G, b, ONE, net, dims, trig, every, N)
                 _accept_state(Q, b, trig, N)
             for r in range(X.shape[0]):
                 X[r, b] = Xn[r, b]
@@ -1502,7 +1576,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, state, net, dims, terms, 
                     nc += 1
             agents = cand
         if stateful:
-            _trial_state(tb, X, X, 0.0, H, Q, b, ONE, net, dims, trig, agents, nc)
+            _trial_state(tb, X, X, 0.0, H, Q, G, b, ONE, net, dims, trig, agents, nc)
         ga = _phi_at(t, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, nc)
         a = 0.0
         c = h
@@ -1521,7 +1595,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, state, net, dims, terms, 
             if reads_x:
                 _navigators_step(b, s, X, Xn, H, net, dims, agents, nc, Kn)
             if stateful:
-                _trial_state(tb, X, Xn, s, H, Q, b, ONE, net, dims, trig, agents, nc)
+                _trial_state(tb, X, Xn, s, H, Q, G, b, ONE, net, dims, trig, agents, nc)
             # _phi_at rather than trigger_phi inlined here: one copy of its body fewer, for a
             # call per iteration.
             gs = _phi_at(t + s, Xn, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, agents, nc)
@@ -1552,7 +1626,7 @@ def _locate_and_step(b, t0, dt, have_full, continuous, state, net, dims, terms, 
             return False
         if stateful:
             # eta at the instant; the trial then equals it, as _phi_at at h = 0 needs.
-            _trial_state(tb, X, Xn, c, H, Q, b, ONE, net, dims, trig, every, N)
+            _trial_state(tb, X, Xn, c, H, Q, G, b, ONE, net, dims, trig, every, N)
             _accept_state(Q, b, trig, N)
         for r in range(X.shape[0]):
             X[r, b] = Xn[r, b]
@@ -1632,7 +1706,8 @@ def _advance_chunk(b0, nb, nsub, dt, state, force, net, dims, terms, trig, lapno
             if kind != TRIG_PERIODIC:
                 _navigators_step(b0, dt, X, Xn, H, net, dims, every, N, Kn)
             if stateful:
-                _trial_state(tb, X, Xn, dt, H, Q, np.int64(b0), ONE, net, dims, trig, every, N)
+                _trial_state(tb, X, Xn, dt, H, Q, G, np.int64(b0), ONE, net, dims, trig, every,
+                             N)
             # _phi_at, not trigger_phi inlined here: one copy of its body fewer.
             top = _phi_at(tt[b0], Xn, H, Q, np.int64(b0), net, dims, trig, lapnorm, dt, PHI, G,
                           tt, every, N)
@@ -1651,7 +1726,7 @@ def _advance_chunk(b0, nb, nsub, dt, state, force, net, dims, terms, trig, lapno
                     np.int64(nb), callback)
             _finite(Xn, xmax, b0, nb, ok)
             if stateful and not ahead:
-                _trial_state(tb, X, Xn, dt, H, Q, np.int64(b0), np.int64(nb), net, dims, trig,
+                _trial_state(tb, X, Xn, dt, H, Q, G, np.int64(b0), np.int64(nb), net, dims, trig,
                              every, N)
         if continuous and not ahead:
             trigger_phi(tt, Xn, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, every, N)
@@ -1698,7 +1773,7 @@ def _advance_chunk(b0, nb, nsub, dt, state, force, net, dims, terms, trig, lapno
             if kind != TRIG_NONE and sample_every > 0 and kstep[b] % sample_every == 0:
                 t1 = kstep[b] * dt
                 if stateful:
-                    _trial_state(tb, X, X, 0.0, H, Q, b, ONE, net, dims, trig, every, N)
+                    _trial_state(tb, X, X, 0.0, H, Q, G, b, ONE, net, dims, trig, every, N)
                 _phi_at(t1, X, H, Q, b, net, dims, trig, lapnorm, dt, PHI, G, tt, every, N)
                 _fire(PHI, t1, b, X, H, net, dims, bcount, ev, ev_count, chan, CF, CI)
         _errors(X, b0, nb, dims, Cm, E, G)
@@ -1780,7 +1855,7 @@ def _setup(X, Q, dims, fast_addr, fast_on):
     Xn, K, Xs, W, ts, tb = _scratch(N, n, m, p, B)
     d = local_offsets(n, m, p)[8]
     scr = np.empty((block_offsets(N, n, m, d)[5] + Q.shape[0]) * BLOCK if fast_on == 2 else 0)
-    scratch = Scratch(Xn, K, Xs, W, ts, tb, scr, np.empty((N, B)), np.empty((3, B)), np.empty(B),
+    scratch = Scratch(Xn, K, Xs, W, ts, tb, scr, np.empty((N, B)), np.empty((7, B)), np.empty(B),
                       np.empty(B, dtype=np.int64), np.empty(N, dtype=np.int64), np.arange(N),
                       np.empty((5, n + p)))
     return scratch, Steps(_step_at(fast_addr), _batch_step_at(fast_addr), fast_on)

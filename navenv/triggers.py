@@ -522,17 +522,20 @@ class Dynamic(Trigger):
             )
 
     def params(self, N):
-        """The columns of ``PARAMS`` and twice ``eta0`` (the internal variable's slots), (N, 8)."""
+        """The columns of ``PARAMS``, twice ``eta0`` (the internal variable's slots) and the
+        kernel's empty cache of a piece's exponentials, (N, 14)."""
         return self.kernel_rows(_columns(self, N))
 
     @classmethod
     def kernel_rows(cls, values):
         """``values`` (..., N, 6) with ``eta0`` appended twice (the internal variable at the start
-        of the piece and at the end of a trial piece), (..., N, 8)."""
+        of the piece and at the end of a trial piece) and an empty cache (``navenv._kernel``'s
+        ``DYN_BEH`` row -1, then five zeros), (..., N, 14)."""
         v = np.asarray(values, dtype=np.float64)
         eta0 = v[..., 5:6]
-        # The internal variable at the start of the piece and at the end of a trial piece.
-        return np.concatenate([v, eta0, eta0], axis=-1)
+        cache = np.zeros((*v.shape[:-1], K.DYN_ROWS - K.DYN_BEH))
+        cache[..., 0] = -1.0  # beta h >= 0: no piece has been taken at it
+        return np.concatenate([v, eta0, eta0, cache], axis=-1)
 
     def static_condition(self, gap_sq, held_spread, degree):
         """:math:`S_i` (..., N) from ``||e_i||_2^2``, ``q_i`` and the weighted degree (N,)."""

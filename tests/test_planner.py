@@ -120,6 +120,8 @@ def test_a_hold_mutes_the_dynamic_rule_and_its_eta_decays_freely(base):
     held.Q[saved[0]] = saved[1]
     keep = np.ones(len(Q0), dtype=bool)
     keep[K.DYN_ETA::r] = keep[K.DYN_TRIAL::r] = False  # eta itself moves on
+    for row in range(K.DYN_BEH, r):
+        keep[row::r] = False  # and the kernel's cache of its exponentials fills
     np.testing.assert_array_equal(held.Q[keep], Q0[keep])
 
 

@@ -227,7 +227,9 @@ def test_threads_split_the_copies_into_groups_with_the_serial_numbers(threads, m
         np.testing.assert_array_equal(serial, threaded)
 
 
-@pytest.mark.parametrize("trigger", [T.Event(0.2), T.Centralized(0.2), T.Periodic(0.3)])
+@pytest.mark.parametrize("trigger", [T.Event(0.2), T.Centralized(0.2), T.Periodic(0.3),
+                                     T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1)],
+                         ids=["event", "centralized", "periodic", "dynamic"])
 def test_batch_equals_single_bit_for_bit(trigger):
     net = paper()
     rng = np.random.default_rng(5)
@@ -241,6 +243,26 @@ def test_batch_equals_single_bit_for_bit(trigger):
         np.testing.assert_array_equal(batch.X[:, b], single.X[:, 0])
         np.testing.assert_array_equal(batch.H[:, b], single.H[:, 0])
         np.testing.assert_array_equal(cb.acc[:, b], cs.acc[:, 0])
+
+
+def test_the_dynamic_rules_cached_exponentials_follow_a_change_of_beta():
+    # The kernel caches a piece's exponentials by beta h (navenv._kernel.DYN_BEH): a beta
+    # changed mid-run (as set_trigger_params does) gives the numbers of a run whose cache was
+    # emptied at the change. Keyed by h alone, the first run would go on with stale ones.
+    from navenv import _kernel as K
+
+    net, trig = paper(), T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1)
+    runs = []
+    for empty in (False, True):
+        st, _ = _batch(net, trig, np.random.default_rng(5).uniform(-5, 5, (5, 4)), 700)
+        st.Q[3:4 * K.DYN_ROWS:K.DYN_ROWS] *= np.linspace(1.5, 3.0, 5)  # beta, per copy
+        if empty:
+            st.Q[K.DYN_BEH:4 * K.DYN_ROWS:K.DYN_ROWS] = -1.0
+        c2, _, _ = advance(net, st, 700, 1e-3, trig)
+        runs.append((st.X, st.Q, c2.bcount, c2.acc))
+    assert runs[0][2].sum() > 5 * 4  # the copies broadcast after the change
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_plain_python_build_agrees_with_compiled(x0_paper):

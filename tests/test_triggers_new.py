@@ -10,6 +10,7 @@ import reference as R
 import navenv
 from agents.spec import make_policy
 from navenv import triggers as T
+from navenv import _kernel as K
 from navenv.env_core import NCSCore
 from navenv.errors import InvalidArgumentError, ShapeError
 from navenv.scenarios import paper
@@ -77,7 +78,7 @@ def test_dynamic_eta_stays_nonnegative_and_fires_at_c0_at_consensus(x0_paper):
     etas = []
     for _ in range(200):
         core.step(np.zeros((1, 4)))
-        etas.append(core.state.Q[6:32:8, 0].copy())
+        etas.append(core.state.Q[K.DYN_ETA:4 * K.DYN_ROWS:K.DYN_ROWS, 0].copy())
     assert np.min(etas) >= -1e-12
 
 
