@@ -171,9 +171,9 @@ Channel = namedtuple("Channel", "chan CF CI")
 #: The work arrays of a call (``_setup``): ``Xn`` a stepped state, ``K`` its RK4 stages, ``Xs``,
 #: ``W``, ``ts`` and ``tb`` rk4's stage state, workspace and times and the pieces' start times,
 #: ``scr`` the generated batched step's block; for the trigger and the event locator ``PHI``
-#: (N, B) the trigger functions, ``G`` (7, B) scratch, ``tt`` (B) the instants they are taken at, ``ok``
-#: (B) the finite check, ``cand`` (N) the candidate agents, ``every`` = arange(N) and ``Kn``
-#: (5, n + p) a navigator's stages.
+#: (N, B) the trigger functions, ``G`` (7, B) scratch, ``tt`` (B) the instants they are taken
+#: at, ``ok`` (B) the finite check, ``cand`` (N) the candidate agents, ``every`` = arange(N)
+#: and ``Kn`` (5, n + p) a navigator's stages.
 Scratch = namedtuple("Scratch", "Xn K Xs W ts tb scr PHI G tt ok cand every Kn")
 #: The network's generated steps as callables (single-copy and batched) and ``fast_on``, which
 #: one runs (``advance``).
@@ -224,7 +224,8 @@ RESEND_ROWS = 3
 # cache of the five exponentials of a piece, which depend only on beta h: the beta h they were
 # taken at (DYN_BEH; -1 for none yet), exp(-beta h (1 - x_k)) at the four Gauss-Legendre nodes
 # and exp(-beta h). Pieces are whole substeps nearly always, so the cache spares five exp calls
-# per agent and substep (a fifth of the rule's time) and gives the same numbers.
+# per agent and substep (a quarter of the rule's time, its loops vectorised) and gives the same
+# numbers.
 DYN_ROWS = 14
 DYN_ETA = 6
 DYN_TRIAL = 7
@@ -613,8 +614,9 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
     Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy), for
     the agents ``agents[:na]`` (every rule but the centralized one is local: the locator asks
     only for the agents that can cross; the centralized rule always sets every agent's row).
-    ``G`` is scratch of shape (3, B) or more. Inlined where it is used: a call passes its arguments (the
-    18 arrays of ``net`` among them) by value, ~120 ns for one copy, more than the check.
+    ``G`` is scratch of shape (3, B) or more. Inlined where it is used: a call passes its
+    arguments (the 18 arrays of ``net`` among them) by value, ~120 ns for one copy, more than
+    the check.
     """
     Cm, indptr, src, w = net.C, net.indptr, net.src, net.w
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
