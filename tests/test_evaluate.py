@@ -69,6 +69,31 @@ def test_cli_sweeps_draw_the_pareto_plot_and_the_envelope(tmp_path, capsys):
     assert "Lower envelope" in out and "Paired difference" in out
 
 
+def test_a_legend_of_long_names_is_saved_whole_without_a_warning(tmp_path):
+    # Per-degree policy names run to hundreds of characters: tight_layout cannot fit them
+    # beside the axes (a UserWarning a new user saw from the main job, and a clipped legend).
+    import struct
+    import warnings
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10.0, 5.6), dpi=120)
+    name = "/".join(["combined:0.000142284349518,0.131224117884,0.307085039196,0.0367"] * 4)
+    for k in range(3):
+        ax.plot([1.0, 2.0], [k + 1.0, k + 2.0], label=f"{name}@native{k}")
+    png = tmp_path / "pareto.png"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        E.finish_pareto_plot(fig, ax, [1.0, 4.0], "error", "title", png)
+    width = struct.unpack(">I", png.read_bytes()[16:20])[0]  # the PNG's IHDR width
+    assert 0.75 * 10.0 * 120 < width < 2 * 10.0 * 120  # the legend in, not a 3,000-px strip
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert all(len(t) <= 72 and t.endswith(f"@native{k}") for k, t in enumerate(texts))
+
+
 def test_help_documents_the_grammar(capsys):
     with pytest.raises(SystemExit):
         E.main(["--help"])

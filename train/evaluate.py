@@ -53,6 +53,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -474,8 +475,6 @@ def compare_with_front(policies, episodes: int = 100, seed: int = EVAL_SEED, *, 
     (the front file of ``train.front`` for this configuration, ``StaleFrontError`` when it
     does not match) on the same episodes; every policy gets its paired
     ``envelope_difference`` to the lower envelope of those curves at its own rate."""
-    import warnings
-
     from train.front import default_front_path, load_front
 
     env_kwargs = {k: v for k, v in kwargs.items() if k not in ("action_mode", "progress",
@@ -781,6 +780,16 @@ def pareto_plot(results: dict, path, env: Envelope | None = None, *,
                        f"{any_r['episodes']} episodes, seed {any_r['seed']}", path)  # fmt: skip
 
 
+def _legend_label(name: str, limit: int = 72) -> str:
+    # A per-degree policy name runs to hundreds of characters (the tables and JSON keep it
+    # whole): the legend keeps its head and its mode.
+    if len(name) <= limit:
+        return name
+    _, at, mode = name.rpartition("@")
+    tail = at + mode if at and len(mode) <= 10 else ""
+    return name[:limit - len(tail) - 1] + "…" + tail
+
+
 def finish_pareto_plot(fig, ax, ys, ylabel: str, title: str, path) -> None:
     """The shared look of the Pareto plots (log error axis over a wide range, legend outside)
     and the atomic write of the PNG."""
@@ -792,9 +801,15 @@ def finish_pareto_plot(fig, ax, ys, ylabel: str, title: str, path) -> None:
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-    fig.tight_layout()
-    atomic_write(path, lambda fh: fig.savefig(fh, format="png"))
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, [_legend_label(s) for s in labels], fontsize=7, loc="upper left",
+              bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)  # fmt: skip
+    with warnings.catch_warnings():
+        # A legend of long policy names (per-degree parameter sets) leaves tight_layout no room
+        # beside the axes; the saved figure's tight bounding box takes the legend in whole.
+        warnings.filterwarnings("ignore", "Tight layout not applied", UserWarning)
+        fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", bbox_inches="tight"))
     plt.close(fig)
 
 
