@@ -567,19 +567,26 @@ def _ys(X, Cm, i, c, d, o_xs, n, b):
 
 
 @jit(inline="always")
+def _ys_range(X, Cm, i, c, d, o_xs, n, b0, nb, G, row):
+    # G[row, b] = _ys(X, Cm, i, c, d, o_xs, n, b) for copies b0 .. b0 + nb - 1, the same
+    # operations, with the loops over copies innermost and free of branches (they vectorise).
+    for b in range(b0, b0 + nb):
+        G[row, b] = 0.0
+    for k in range(n):
+        cc = Cm[i, c, k]
+        x = i * d + o_xs + k
+        for b in range(b0, b0 + nb):
+            G[row, b] += cc * X[x, b]
+
+
+@jit(inline="always")
 def _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G):
     # G[0, b] = ||y_s,i - own_i||_inf for copies b0 .. b0 + nb - 1 (G[1] is scratch). The
     # loops over copies are innermost and free of branches, so that they vectorise.
     for b in range(b0, b0 + nb):
         G[0, b] = 0.0
     for c in range(m):
-        for b in range(b0, b0 + nb):
-            G[1, b] = 0.0
-        for k in range(n):
-            cc = Cm[i, c, k]
-            row = i * d + o_xs + k
-            for b in range(b0, b0 + nb):
-                G[1, b] += cc * X[row, b]
+        _ys_range(X, Cm, i, c, d, o_xs, n, b0, nb, G, 1)
         for b in range(b0, b0 + nb):
             v = abs(G[1, b] - H[i * m + c, b])
             g = G[0, b]
@@ -893,17 +900,11 @@ def _spread_range(H, indptr, w, i, m, o_own, o_held, b0, nb, G, row):
 @jit(inline="always")
 def _gap_sq_range(X, H, Cm, i, n, m, d, o_xs, o_own, b0, nb, G, row):
     # G[row, b] = ||y_s,i - own_i||_2^2 for copies b0 .. b0 + nb - 1 (G[row + 1] is scratch),
-    # each component by ``_ys``'s operations, vectorised as ``_gap_range``.
+    # each component by ``_ys_range``.
     for b in range(b0, b0 + nb):
         G[row, b] = 0.0
     for c in range(m):
-        for b in range(b0, b0 + nb):
-            G[row + 1, b] = 0.0
-        for k in range(n):
-            cc = Cm[i, c, k]
-            x = i * d + o_xs + k
-            for b in range(b0, b0 + nb):
-                G[row + 1, b] += cc * X[x, b]
+        _ys_range(X, Cm, i, c, d, o_xs, n, b0, nb, G, row + 1)
         for b in range(b0, b0 + nb):
             g = G[row + 1, b] - H[o_own + i * m + c, b]
             G[row, b] += g * g
@@ -942,15 +943,8 @@ def _dynamic_eta(X0, X1, h, H, Q, G, b0, nb, net, dims, qo, agents, na):
             G[1, b] = 0.0
             G[2, b] = 0.0
         for c in range(m):
-            for b in range(b0, b0 + nb):
-                G[3, b] = 0.0
-                G[4, b] = 0.0
-            for k in range(n):
-                cc = Cm[i, c, k]
-                x = i * d + o_xs + k
-                for b in range(b0, b0 + nb):
-                    G[3, b] += cc * X0[x, b]
-                    G[4, b] += cc * X1[x, b]
+            _ys_range(X0, Cm, i, c, d, o_xs, n, b0, nb, G, 3)
+            _ys_range(X1, Cm, i, c, d, o_xs, n, b0, nb, G, 4)
             for b in range(b0, b0 + nb):
                 own = H[o_own + i * m + c, b]
                 g0 = G[3, b] - own

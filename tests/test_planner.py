@@ -119,9 +119,10 @@ def test_a_hold_mutes_the_dynamic_rule_and_its_eta_decays_freely(base):
                                rtol=1e-12, atol=1e-300)
     held.Q[saved[0]] = saved[1]
     keep = np.ones(len(Q0), dtype=bool)
-    keep[K.DYN_ETA::r] = keep[K.DYN_TRIAL::r] = False  # eta itself moves on
+    rows = core.N * r  # the trigger's rows; the uncertainty's follow
+    keep[K.DYN_ETA:rows:r] = keep[K.DYN_TRIAL:rows:r] = False  # eta itself moves on
     for row in range(K.DYN_BEH, r):
-        keep[row::r] = False  # and the kernel's cache of its exponentials fills
+        keep[row:rows:r] = False  # and the kernel's cache of its exponentials fills
     np.testing.assert_array_equal(held.Q[keep], Q0[keep])
 
 
