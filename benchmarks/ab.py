@@ -10,8 +10,11 @@ hits both sides. Printed: every pair and the median of each side.
   process, in agent-substeps/s, with both trees' generated steps compiled first
   (``NAVENV_SPECIALISE=0`` in the environment compares the generic kernels);
 - ``--one``: one copy, what ``simulate`` and a one-copy env run: ``navenv.simulate`` of the
-  paper scenario for 10 s with Never and Event(0.4) in runs/s, and 200 steps of a one-copy
-  ``NCSCore`` (threshold 0.4) in steps/s, best of 8 per process after the same one-off compile;
+  paper scenario for 10 s with Never, Event(0.4) and a dynamic rule in runs/s, and 200 steps
+  of a one-copy ``NCSCore`` (threshold 0.4, and the dynamic rule natively) in steps/s, best of
+  8 per process after the same one-off compile;
+- ``--rules``: each analytic kind natively over whole episodes (768 copies of the paper
+  scenario's env, what the tuning evaluates), one thread, best of 3, in agent-substeps/s;
 - ``--compile``: the cold compile of ``simulate`` and an env step (``benchmarks.compile_times
   --what all``'s measurement) with empty numba and step caches, in seconds of CPU;
 - ``--threads``: small calls with threads, what an env step of B copies runs (50 substeps,
@@ -77,7 +80,8 @@ from navenv.env_core import NCSCore
 net = navenv.scenarios.paper("quadratic", omega=30.0)
 x0 = np.random.default_rng(0).uniform(-5, 5, net.N)
 out = {}
-for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4))):
+for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4)),
+                   ("Dynamic(0.02,0.5,1,2,0.5,0.1)", T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1))):
     navenv.simulate(net, trig, x0, 0.01)
     best = float("inf")
     for _ in range(8):
@@ -95,6 +99,42 @@ for _ in range(8):
         core.step(act)
     best = min(best, time.perf_counter() - t0)
 out["env step, one copy (steps/s)"] = 200 / best
+core = NCSCore(1, autoreset=True, action_mode="broadcast",
+               trigger=T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1))
+core.reset(seed=0)
+act = np.zeros((1, core.N), dtype=bool)
+best = float("inf")
+for _ in range(8):
+    t0 = time.perf_counter()
+    for _ in range(200):
+        core.step(act)
+    best = min(best, time.perf_counter() - t0)
+out["env step, one copy, the dynamic rule natively (steps/s)"] = 200 / best
+print(json.dumps(out))
+"""
+
+_RULES = r"""
+import json, time
+from navenv import triggers as T
+from navenv.env_core import NCSCore
+from navenv.simulator import Counters, advance
+
+B, out = 768, {}
+for name, trig in (("Never", T.Never()), ("Periodic(0.6)", T.Periodic(0.6)),
+                   ("DecayingEvent(0.01,0.3,0.5)", T.DecayingEvent(0.01, 0.3, 0.5)),
+                   ("Combined(0.005,0.17,0.33,0.04)", T.Combined(0.005, 0.17, 0.33, 0.04)),
+                   ("Dynamic(0.02,0.5,1,2,0.5,0.1)", T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1))):
+    core = NCSCore(B, autoreset=False, threads=1, action_mode="broadcast", trigger=trig)
+    cfg = core.cfg
+    n = cfg.max_cycles * cfg.substeps_per_decision
+    best = float("inf")
+    for _ in range(3):
+        core.reset(seed=list(range(B)))
+        t0 = time.perf_counter()
+        advance(core.network, core.state, n, cfg.substep, core._trigger,
+                counters=Counters.zeros(core.N, B), xmax=cfg.divergence_bound, threads=1)
+        best = min(best, time.perf_counter() - t0)
+    out[f"{name}, natively (agent-substeps/s)"] = B * n * core.N / best
 print(json.dumps(out))
 """
 
@@ -225,6 +265,8 @@ def main(argv=None) -> dict:
     what.add_argument(
         "--one", action="store_true", help="measure one copy instead: simulate and an env step"
     )
+    what.add_argument("--rules", action="store_true",
+                      help="measure the rules natively over whole episodes instead (B = 768)")
     what.add_argument("--threads", action="store_true",
                       help="measure small threaded calls instead (one env step's 50 substeps)")
     what.add_argument("--digests", action="store_true",
@@ -234,7 +276,7 @@ def main(argv=None) -> dict:
         args.pairs = 1
     here = Path(__file__).resolve().parents[1]
     code = (_COMPILE if args.compile else _ONE if args.one else _THREADS if args.threads
-            else _DIGESTS if args.digests else _CORE)
+            else _RULES if args.rules else _DIGESTS if args.digests else _CORE)
     sides: dict[str, list[dict]] = {"base": [], "this tree": []}
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "base"
