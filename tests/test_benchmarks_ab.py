@@ -23,5 +23,7 @@ def test_the_one_copy_measurement_runs_in_a_tree_and_reports_positive_rates():
     # The measuring code as ab passes it to each tree's process (warm caches: the suite's).
     got = ab._run(ROOT, ab._ONE, fresh_caches=False)
     assert set(got) == {"simulate 10 s, Never (runs/s)", "simulate 10 s, Event(0.4) (runs/s)",
-                        "env step, one copy (steps/s)"}  # fmt: skip
+                        "simulate 10 s, Dynamic(0.02,0.5,1,2,0.5,0.1) (runs/s)",
+                        "env step, one copy (steps/s)",
+                        "env step, one copy, the dynamic rule natively (steps/s)"}  # fmt: skip
     assert all(math.isfinite(v) and v > 0 for v in got.values())
