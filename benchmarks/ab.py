@@ -199,8 +199,11 @@ def documented_q(st, trig):
 net, B = paper(), 7
 x0 = np.random.default_rng(5).uniform(-5, 5, (B, 4, 1))
 unc = np.stack([net.sample_uncertainty(np.random.default_rng(b)) for b in range(B)])
+# Per-agent alphas that repeat and change along the agents: the decaying rules' shared
+# exponential is reused and recomputed.
+dec = T.DecayingEvent(0.01, 0.3, [0.5, 0.5, 0.8, 0.5])
 for trig in (T.Event(0.2), T.Centralized(0.2), T.Periodic(0.3), T.Combined(0.01, 0.2, 0.5, 0.03),
-             dyn):
+             dyn, dec):
     for threads, record in ((1, False), (2, False), (3, False), (2, True)):
         st = initial_state(net, x0, unc, trig.params(4).size)
         set_trigger(st, trig, 4)

@@ -615,15 +615,33 @@ def _lap_hat_inf(H, i, b, deg, m, o_own, o_agg):
 
 
 @jit(inline="always")
+def _exp_cache_clear(G, b0, nb):
+    # G[2, b], G[3, b] = the alpha and exp(-alpha t) of copy b's last agent (NaN: none yet).
+    for b in range(b0, b0 + nb):
+        G[2, b] = math.nan
+
+
+@jit(inline="always")
+def _exp_cached(G, b, al, t):
+    """exp(-al t) of copy b, reused from the last agent when its alpha was the same: the agents
+    of a copy share t, and mostly alpha, and the exponential is the decaying rules' main cost.
+    The same value either way (one expression of the same operands)."""
+    if al != G[2, b]:
+        G[2, b] = al
+        G[3, b] = math.exp(-al * t)
+    return G[3, b]
+
+
+@jit(inline="always")
 def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agents, na):
     """PHI[i, b] = trigger function of agent i for copy b at time tt[b]; fires when >= 0.
 
     Vectorised over the copies b0 .. b0 + nb - 1 (the event locator calls it for one copy), for
     the agents ``agents[:na]`` (every rule but the centralized one is local: the locator asks
     only for the agents that can cross; the centralized rule always sets every agent's row).
-    ``G`` is scratch of shape (3, B) or more. Inlined where it is used: a call passes its
-    arguments (the 18 arrays of ``net`` among them) by value, ~120 ns for one copy, more than
-    the check.
+    ``G`` is scratch of shape (4, B) or more (rows 2-3: the decaying rules' exponential).
+    Inlined where it is used: a call passes its arguments (the 18 arrays of ``net`` among them)
+    by value, ~120 ns for one copy, more than the check.
     """
     Cm, indptr, src, w = net.C, net.indptr, net.src, net.w
     N, n, m, p, d = dims[0], dims[1], dims[2], dims[3], dims[5]
@@ -652,14 +670,15 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
             for b in range(b0, b0 + nb):
                 PHI[i, b] = G[0, b] - Q[qo + i, b]
     elif kind == TRIG_DECAYING:
+        _exp_cache_clear(G, b0, nb)
         for j in range(na):
             i = agents[j]
             _gap_range(X, H, Cm, i, n, m, d, o_xs, b0, nb, G)
             for b in range(b0, b0 + nb):
                 c0 = Q[qo + 3 * i, b]
                 c1 = Q[qo + 3 * i + 1, b]
-                al = Q[qo + 3 * i + 2, b]
-                PHI[i, b] = G[0, b] - (c0 + c1 * math.exp(-al * tt[b]))
+                ex = _exp_cached(G, b, Q[qo + 3 * i + 2, b], tt[b])
+                PHI[i, b] = G[0, b] - (c0 + c1 * ex)
     elif kind == TRIG_STATE:
         for j in range(na):
             i = agents[j]
@@ -670,6 +689,7 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
                 thr = Q[qo + 2 * i, b] + Q[qo + 2 * i + 1, b] * lv
                 PHI[i, b] = G[0, b] - thr
     elif kind == TRIG_COMBINED:
+        _exp_cache_clear(G, b0, nb)
         for j in range(na):
             i = agents[j]
             deg = _degree(indptr, w, i)
@@ -677,7 +697,8 @@ def trigger_phi(tt, X, H, Q, b0, nb, net, dims, trig, lapnorm, dt, PHI, G, agent
             for b in range(b0, b0 + nb):
                 lv = _lap_hat_inf(H, i, b, deg, m, o_own, o_agg)
                 r = qo + 4 * i
-                thr = Q[r, b] + Q[r + 1, b] * math.exp(-Q[r + 2, b] * tt[b]) + Q[r + 3, b] * lv
+                ex = _exp_cached(G, b, Q[r + 2, b], tt[b])
+                thr = Q[r, b] + Q[r + 1, b] * ex + Q[r + 3, b] * lv
                 PHI[i, b] = G[0, b] - thr
     elif kind == TRIG_DYNAMIC:
         # A call, not inlined, as the plug-in's (one body, not three inlined copies).

@@ -413,7 +413,7 @@ def trigger_code_digest() -> str:
     names = ("trigger_phi", "_gap_range", "_degree", "_lap_hat_inf", "_dynamic_eta",
              "_held_spread", "_accept_state", "_trial_state", "_stateful", "_locate_and_step",
              "_phi_at", "_fire", "_spread_range", "_gap_sq_range", "_dynamic_phi",
-             "_ys_range")
+             "_ys_range", "_exp_cache_clear", "_exp_cached")
     parts = []
     for n in names:
         f = getattr(K, n)
@@ -461,9 +461,12 @@ def test_kernel_trigger_code_is_pinned_to_its_semantics_version():
 # included, gives the same sha256 in both trees), 1.75 times as fast on one thread.
 # 500f185589debeb1: the navigator output over copies in one helper (_ys_range) that _gap_range,
 # _gap_sq_range and _dynamic_eta call, the same operations (the same digests again).
+# 5eb75933fbb69d78: the decaying and combined rules take exp(-alpha t) once per copy and alpha
+# (_exp_cached: the agents of a copy share t), the same expression of the same operands (the
+# same digests, a decaying rule with per-agent alphas among them; the digest covers the two).
 PINNED = {2: {"786bea7f3664270a", "4e555bc74972773f", "b6b9dbb5bc41ef8b", "74bfe4d63d0a7848",
               "5b5545180f3d175e", "983e7c6d472253a0", "5a5a47505b0c12a6", "c0047e1fc6660e07",
-              "500f185589debeb1"}}
+              "500f185589debeb1", "5eb75933fbb69d78"}}
 
 
 def test_the_level_slice_scales_only_the_threshold_level_and_holds_the_point():
