@@ -89,27 +89,21 @@ for name, trig in (("Never", T.Never()), ("Event(0.4)", T.Event(0.4)),
         navenv.simulate(net, trig, x0, 10.0)
         best = min(best, time.perf_counter() - t0)
     out[f"simulate 10 s, {name} (runs/s)"] = 1 / best
-core = NCSCore(1, autoreset=True, action_mode="threshold")
-core.reset(seed=0)
-act = np.full((1, core.N, 1), 0.4)
-best = float("inf")
-for _ in range(8):
-    t0 = time.perf_counter()
-    for _ in range(200):
-        core.step(act)
-    best = min(best, time.perf_counter() - t0)
-out["env step, one copy (steps/s)"] = 200 / best
-core = NCSCore(1, autoreset=True, action_mode="broadcast",
-               trigger=T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1))
-core.reset(seed=0)
-act = np.zeros((1, core.N), dtype=bool)
-best = float("inf")
-for _ in range(8):
-    t0 = time.perf_counter()
-    for _ in range(200):
-        core.step(act)
-    best = min(best, time.perf_counter() - t0)
-out["env step, one copy, the dynamic rule natively (steps/s)"] = 200 / best
+for label, kw in (("", {"action_mode": "threshold"}),
+                  (", the dynamic rule natively",
+                   {"action_mode": "broadcast",
+                    "trigger": T.Dynamic(0.02, 0.5, 1.0, 2.0, 0.5, 0.1)})):
+    core = NCSCore(1, autoreset=True, **kw)
+    core.reset(seed=0)
+    act = (np.full((1, core.N, 1), 0.4) if kw["action_mode"] == "threshold"
+           else np.zeros((1, core.N), dtype=bool))
+    best = float("inf")
+    for _ in range(8):
+        t0 = time.perf_counter()
+        for _ in range(200):
+            core.step(act)
+        best = min(best, time.perf_counter() - t0)
+    out[f"env step, one copy{label} (steps/s)"] = 200 / best
 print(json.dumps(out))
 """
 
