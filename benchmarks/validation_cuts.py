@@ -139,6 +139,9 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args(argv)
+    from navenv import log_to_stderr
+
+    log_to_stderr()  # the one-off compile notice, and the library's log lines
     points = load_points(args.points)
     cands = TU._candidates(points)
     first = TU.TUNE_SEED + args.episodes
