@@ -34,7 +34,7 @@ import warnings
 
 from navenv import _kernel
 
-__all__ = ["MAX_BATCH_ROWS", "MAX_ROWS", "generate", "signature", "step_function"]
+__all__ = ["MAX_BATCH_ROWS", "MAX_ROWS", "generate", "on_disk", "signature", "step_function"]
 
 # Above this many state rows the generated code takes long to compile (24 rows: 3-7 s; 192
 # rows: 35-57 s measured), and the generic kernel's per-row work, not its loops, dominates.
@@ -311,6 +311,18 @@ def _import(name: str, path: pathlib.Path):
 def _key(network, batched: bool) -> tuple[str, str]:
     source = generate(network, batched)
     return hashlib.sha256(source.encode()).hexdigest()[:20], source
+
+
+def on_disk(network, batched: bool = False) -> bool:
+    """Whether the generated step of ``network`` would load without a compile: loaded in this
+    process, marked compiled in a cache folder, or never made (too many rows, or the fast path
+    off)."""
+    if os.environ.get("NAVENV_SPECIALISE", "auto") == "0":
+        return True
+    if network.N * network.local_size > (MAX_BATCH_ROWS if batched else MAX_ROWS):
+        return True
+    key = _key(network, batched)[0]
+    return key in _loaded or any((f / f"step_{key}.ok").exists() for f in _cache_dirs())
 
 
 def step_function(network, substeps: int = 0, *, force: bool = False, batched: bool = False):

@@ -3,61 +3,126 @@
 ``python -m navenv._warmup`` is what CI runs before the tests, so that parallel test workers
 load the numba cache instead of compiling the same kernels side by side.
 
-On a cold cache with more than one core the two paths that share no entry point, one copy
-(``simulate``, the PettingZoo env) and a batch of copies (the vector env, batched studies),
-compile in two processes side by side; this process then loads both from the disk cache.
-Numba writes each cache file to a temporary name and renames it, so two processes that
-compile a shared helper both write a whole file (numba's docs, "Cache Sharing"). A part
-that fails in its process is compiled here, as without the processes.
+The compile has four parts that share no entry point: the kernel for one copy (``simulate``,
+the PettingZoo env), the kernel over copies (the batched core), and each path's generated step
+of the network (``navenv._codegen``, a C callback the kernel calls through its address). On a
+cold cache with more than one core the cold parts compile in processes side by side, one per
+core (:func:`schedule`); this process then loads them from the disk cache. A command that runs
+one path only asks for that path (the main job: the batch alone). Numba writes each cache file
+to a temporary name and renames it, so two processes that compile a shared helper both write a
+whole file (numba's docs, "Cache Sharing"). A part that fails in its process is compiled here,
+as without the processes.
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import os
 import subprocess
 import sys
 import time
 
-import numpy as np
-
 #: The parts of the compile that share no entry point.
-PARTS = ("one", "batch")
+PARTS = ("one", "one_step", "batch", "batch_step")
+#: The parts each path needs.
+PATHS = {"one": ("one", "one_step"), "batch": ("batch", "batch_step")}
+
+
+@contextlib.contextmanager
+def _generic_kernel():
+    # The kernel's own parts run it without the generated step, which is a part of its own:
+    # the kernel takes the step's address as an argument, so it compiles the same either way.
+    before = os.environ.get("NAVENV_SPECIALISE")
+    os.environ["NAVENV_SPECIALISE"] = "0"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("NAVENV_SPECIALISE", None)
+        else:
+            os.environ["NAVENV_SPECIALISE"] = before
+
+
+def _paper():
+    import navenv
+
+    return navenv.scenarios.paper()
 
 
 def compile_part(part: str) -> None:
-    """Compile (or load) one part of :data:`PARTS`: ``"one"`` the single-copy step, simulate,
-    the env's step with and without a channel; ``"batch"`` the kernel over copies and its
-    generated step."""
+    """Compile (or load) one part of :data:`PARTS`: ``"one"`` the single-copy kernel (simulate,
+    the env's step with and without a channel), ``"batch"`` the kernel over copies (the
+    batched core's step, with and without a channel), ``"one_step"`` and ``"batch_step"`` the
+    paper network's generated steps."""
+    import numpy as np
+
     import navenv
     from navenv import _codegen, triggers
-    from navenv.simulator import advance, initial_state, set_trigger
 
-    net = navenv.scenarios.paper()
-    if part == "one":
-        _codegen.step_function(net, force=True)  # the env's and simulate's single-copy step
-        navenv.simulate(net, triggers.Event(0.4), np.zeros(4), 0.01)  # serial, single copy
-        for channel in (None, "delay:0.01"):  # the environment's compiled step, and a channel
-            env = navenv.parallel_env(max_cycles=2, channel=channel)
-            env.reset(seed=0)
-            env.step({a: 0.0 for a in env.agents})
+    if part in ("one_step", "batch_step"):
+        _codegen.step_function(_paper(), force=True, batched=part == "batch_step")
+    elif part == "one":
+        with _generic_kernel():
+            navenv.simulate(_paper(), triggers.Event(0.4), np.zeros(4), 0.01)
+            for channel in (None, "delay:0.01"):  # the env's step, and with a channel
+                env = navenv.parallel_env(max_cycles=2, channel=channel)
+                env.reset(seed=0)
+                env.step({a: 0.0 for a in env.agents})
     elif part == "batch":
-        # The vector env's generated step (a C callback of its own) with the kernel over
-        # copies: so the two processes take about as long (the batch path about 65 s of CPU
-        # and this step 14 s, against about 80 s for the one-copy part; 2026-12-24).
-        _codegen.step_function(net, force=True, batched=True)
-        trig = triggers.Event(0.4)
+        # The kernel alone: the env's own compiled helpers (``_env_kernel``, about 4 s) are
+        # the one-copy part's, or compile in the command that steps a batched core, as they
+        # would after this part in its process.
+        from navenv.simulator import advance, initial_state, set_trigger
+
+        net, trig = _paper(), triggers.Event(0.4)
         unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)
         st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
         set_trigger(st, trig, 4)
-        advance(net, st, 2, 1e-3, trig, threads=2)  # threads over copies: the same entry point
+        with _generic_kernel():
+            advance(net, st, 2, 1e-3, trig, threads=2)  # threads: the same entry point
     else:
         raise ValueError(f"part: {part!r} is not one of {PARTS}")
 
 
-def _cold() -> bool:
+def part_is_cold(part: str) -> bool:
+    """Whether ``part`` would compile (its entry point, or its step, is not on disk)."""
     from navenv import _compile_notice
 
-    return _compile_notice.cold_message_or_none() is not None
+    try:
+        if part in PATHS:
+            return _compile_notice.path_is_cold(part)
+        if part in ("one_step", "batch_step"):
+            from navenv import _codegen
+
+            return not _codegen.on_disk(_paper(), batched=part == "batch_step")
+    except OSError:  # an unreadable cache: compile as usual, here
+        return False
+    raise ValueError(f"part: {part!r} is not one of {PARTS}")
+
+
+def _parts(paths) -> list[str]:
+    unknown = [p for p in paths if p not in PATHS]
+    if unknown:
+        raise ValueError(f"paths: {unknown} are not among {list(PATHS)}")
+    return [part for part in PARTS if any(part in PATHS[p] for p in paths)]
+
+
+#: Each part's compile in CPU seconds, relative (2026-12-24): what :func:`schedule` balances.
+COST = {"one": 38.0, "batch": 34.0, "batch_step": 11.0, "one_step": 4.0}
+
+
+def schedule(parts: list[str], cores: int) -> list[list[str]]:
+    """``parts`` in at most ``cores`` groups of about equal :data:`COST`, each group run in one
+    process (the longest part first onto the least loaded group): more processes than cores
+    would each start Python and compile the helpers they share again."""
+    groups: list[list[str]] = [[] for _ in range(min(cores, len(parts)))]
+    load = [0.0] * len(groups)
+    for part in sorted(parts, key=lambda p: -COST[p]):
+        k = load.index(min(load))
+        groups[k].append(part)
+        load[k] += COST[part]
+    return groups
 
 
 def _cores() -> int:
@@ -66,38 +131,72 @@ def _cores() -> int:
     return os.cpu_count() or 1
 
 
-def precompile() -> bool:
-    """Before a command that runs both paths (the main job: the batched core to train and
-    evaluate, the PettingZoo env for its episode figure): on a cold cache with more than one
-    core, :func:`compile_all` in processes side by side, instead of one path after the other
-    as they are first used. Returns whether it compiled; a warm cache costs nothing here."""
-    if _cores() < 2 or not _cold():
-        return False
-    compile_all(parallel=True)
-    return True
+class Compiling:
+    """Parts compiling in processes (:func:`start`); :meth:`join` waits for them and loads
+    every part here."""
 
+    def __init__(self, parts: list[str], procs: list) -> None:
+        self.parts, self.procs = parts, procs
+        # Interrupted before join (Ctrl-C while the caller does other work): no compile goes
+        # on behind the user's back.
+        atexit.register(self.kill)
 
-def compile_all(parallel: bool | None = None) -> float:
-    """Compile every part of :data:`PARTS` (in processes side by side when ``parallel``; by
-    default when the cache is cold and more than one core is free), then load them here;
-    returns the seconds it took."""
-    start = time.perf_counter()
-    if parallel is None:
-        parallel = _cores() > 1 and _cold()
-    if parallel:
-        procs = [subprocess.Popen([sys.executable, "-c", "from navenv._warmup import "
-                                   f"compile_part; compile_part({p!r})"])
-                 for p in PARTS]  # fmt: skip
+    def kill(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+
+    def join(self) -> None:
         try:
-            for p in procs:
+            for p in self.procs:
                 p.wait()
-        finally:  # interrupted: no compile goes on behind the user's back
-            for p in procs:
-                if p.poll() is None:
-                    p.kill()
-    for part in PARTS:
-        compile_part(part)
-    return time.perf_counter() - start
+        finally:
+            self.kill()
+            atexit.unregister(self.kill)
+        for part in self.parts:
+            compile_part(part)  # loads what the processes cached (or compiles what failed)
+
+
+def start(paths=tuple(PATHS), parallel: bool | None = None) -> Compiling:
+    """Start compiling the parts of ``paths``: the cold ones in processes side by side when
+    ``parallel`` (by default when more than one core is free); the caller may work meanwhile
+    and then calls :meth:`Compiling.join`."""
+    parts = _parts(paths)
+    if parallel is None:
+        parallel = _cores() > 1
+    cold = [p for p in parts if part_is_cold(p)] if parallel else []
+    procs = []
+    if len(cold) > 1:
+        procs = [subprocess.Popen([sys.executable, "-c", "from navenv._warmup import "
+                                   "compile_part; " + "; ".join(f"compile_part({p!r})"
+                                                                for p in group)])
+                 for group in schedule(cold, _cores())]  # fmt: skip
+    return Compiling(parts, procs)
+
+
+def start_precompile(paths=tuple(PATHS)) -> Compiling | None:
+    """Before a command that runs the given paths: on a cold cache with more than one core,
+    :func:`start` their parts side by side, instead of one part after the other as they are
+    first used; None on a warm cache (nothing to do)."""
+    if _cores() < 2 or not any(part_is_cold(p) for p in _parts(paths)):
+        return None
+    return start(paths, parallel=True)
+
+
+def precompile(paths=tuple(PATHS)) -> bool:
+    """:func:`start_precompile` and wait; returns whether it compiled."""
+    pending = start_precompile(paths)
+    if pending is not None:
+        pending.join()
+    return pending is not None
+
+
+def compile_all(parallel: bool | None = None, paths=tuple(PATHS)) -> float:
+    """Compile every part of ``paths`` (:func:`start`, then :meth:`Compiling.join`); returns
+    the seconds it took."""
+    t0 = time.perf_counter()
+    start(paths, parallel).join()
+    return time.perf_counter() - t0
 
 
 if __name__ == "__main__":

@@ -409,7 +409,9 @@ class NCSCore:
         if isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1:
             raise ArgumentTypeError(f"threads: expected a positive int, got {threads!r}")
         self.cfg = NCSConfig.make(extra_valid=("num_envs", "autoreset", "threads"), **config)
-        _compile_notice.announce()  # shown now if logging was set up after the import
+        # Shown now if logging was set up after the import, or if this path's entry point is
+        # not cached yet (one copy and a batch compile apart).
+        _compile_notice.announce("one" if num_envs == 1 else "batch")
         self.B = int(num_envs)
         self.autoreset = bool(autoreset)
         self.threads = int(threads)

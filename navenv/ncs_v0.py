@@ -31,8 +31,8 @@ from navenv.errors import ActionError, ArgumentTypeError, InvalidArgumentError
 from navenv.observation import table as observation_table
 from navenv.simulator import Signals
 
-__all__ = ["NCSGymEnv", "NCSParallelEnv", "batched_env", "env", "gym_env", "parallel_env",
-           "raw_env"]  # fmt: skip
+__all__ = ["NCSGymEnv", "NCSParallelEnv", "batched_env", "env", "episode_on_core", "gym_env",
+           "parallel_env", "raw_env"]  # fmt: skip
 
 RENDER_MODES = ("human", "rgb_array", "ansi")
 
@@ -40,6 +40,52 @@ RENDER_MODES = ("human", "rgb_array", "ansi")
 def batched_env(num_envs: int = 1, **kwargs) -> NCSCore:
     """The batched core: ``num_envs`` copies stepped with arrays (see :class:`NCSCore`)."""
     return NCSCore(num_envs, **kwargs)
+
+
+def instant(core: NCSCore, b: int, bcount) -> tuple:
+    """Copy ``b`` of ``core`` now, as the render history records it: ``(t, outputs of each
+    layer, broadcasts of the step)``."""
+    y = {k: np.einsum("imn,in->im", core._C, core._view(k)[:, :, b])
+         for k in ("x_id", "x_s", "x")}  # fmt: skip
+    return float(core.state.kstep[b] * core.cfg.substep), y, np.asarray(bcount).copy()
+
+
+def trajectory_of(history: list):
+    """A history of :func:`instant` as the trajectory ``NCSParallelEnv.trajectory`` returns."""
+    from types import SimpleNamespace
+
+    t = np.array([h[0] for h in history])
+    layers = {}
+    for key, name in (("x_id", "ideal"), ("x_s", "navigator"), ("x", "real")):
+        ys = np.stack([h[1][key] for h in history])
+        layers[name] = Signals(ys, ys)
+    broadcasts = [(h[0], i) for h in history for i in np.flatnonzero(h[2])]
+
+    def error(a="navigator", b="ideal"):
+        return np.abs(layers[a].y - layers[b].y).max(axis=(1, 2))
+
+    return SimpleNamespace(t=t, broadcasts=broadcasts, error=error, **layers)
+
+
+def episode_on_core(policy, seed: int, **env_kwargs):
+    """One episode of ``policy`` (an ``agents`` policy) from ``reset(seed=seed)``, run on a
+    batched core, as the trajectory ``NCSParallelEnv.trajectory`` gives for the same episode.
+
+    The core has two copies, so that it runs the kernel over copies: a command that uses only
+    the batched core (the main job) then needs no compile of the one-copy kernel for a figure.
+    Copy 0 is the episode (copy ``b`` is seeded ``seed + b``, so copy 0 equals a single env)."""
+    core = batched_env(2, autoreset=False, **env_kwargs)
+    policy.bind(core)
+    policy.reset(seed=seed)
+    obs, _ = core.reset(seed=seed)
+    history = [instant(core, 0, np.ones(core.N, dtype=np.int64))]
+    for _ in range(core.cfg.max_cycles):
+        state = core.state_array() if policy.needs_state else None
+        obs, _, term, trunc, info = core.step(policy.act(obs, state=state))
+        history.append(instant(core, 0, info["broadcasts"][0]))
+        if term[0, 0] or trunc[0, 0]:
+            break
+    return trajectory_of(history)
 
 
 #: The per-agent info keys of every step and reset (``error_bound_a_posteriori`` besides).
@@ -335,13 +381,8 @@ class NCSParallelEnv(ParallelEnv):
 
     # -- rendering -----------------------------------------------------------------------------
     def _record(self, bcount) -> None:
-        if self.render_mode is None:
-            return
-        core = self.core
-        y = {k: np.einsum("imn,in->im", core._C, core._view(k)[:, :, 0])
-             for k in ("x_id", "x_s", "x")}  # fmt: skip
-        t = float(core.state.kstep[0] * core.cfg.substep)
-        self._history.append((t, y, np.asarray(bcount).copy()))
+        if self.render_mode is not None:
+            self._history.append(instant(self.core, 0, bcount))
 
     def trajectory(self):
         """The episode so far (needs a ``render_mode``): ``t``, the ``ideal``, ``navigator`` and
@@ -352,19 +393,7 @@ class NCSParallelEnv(ParallelEnv):
                 "trajectory() records nothing without a render_mode: make the env with "
                 "render_mode='rgb_array'"
             )
-        from types import SimpleNamespace
-
-        t = np.array([h[0] for h in self._history])
-        layers = {}
-        for key, name in (("x_id", "ideal"), ("x_s", "navigator"), ("x", "real")):
-            ys = np.stack([h[1][key] for h in self._history])
-            layers[name] = Signals(ys, ys)
-        broadcasts = [(h[0], i) for h in self._history for i in np.flatnonzero(h[2])]
-
-        def error(a="navigator", b="ideal"):
-            return np.abs(layers[a].y - layers[b].y).max(axis=(1, 2))
-
-        return SimpleNamespace(t=t, broadcasts=broadcasts, error=error, **layers)
+        return trajectory_of(self._history)
 
     def render(self, mode: str | None = None):
         """``"rgb_array"``: the episode so far (outputs of every layer, broadcast ticks) as an

@@ -568,7 +568,7 @@ def simulate(
     if not isinstance(trigger, Trigger):
         raise ArgumentTypeError(f"trigger: expected a navenv.triggers Trigger, got {trigger!r}")
     check_runnable(trigger)
-    _compile_notice.announce()  # shown now if logging was set up after the import
+    _compile_notice.announce("one")  # now if logging came after the import, or one copy is cold
     channel = make_channel(channel)
     trigger.check_channel(channel)
     t_final = _check_number(t_final, "t_final")

@@ -85,6 +85,31 @@ def test_a_warm_cache_says_nothing(tmp_path, monkeypatch):
     assert out.returncode == 0 and out.stderr == "", out.stderr
 
 
+def test_a_path_whose_entry_point_is_not_cached_says_so_at_its_first_use(tmp_path, monkeypatch):
+    # The main job compiles the batch path alone: a later one-copy run must not compile in
+    # silence behind a cache that looks warm at import.
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    kernel, env_kernel = SOURCES
+    _fake_index(env_kernel, env_kernel.stat().st_mtime + 1.0)
+    folder = CN.cache_dirs(kernel)[0]
+    index = folder / "_kernel.advance_many-1918.py311.nbi"
+    index.write_bytes(b"")
+    os.utime(index, (kernel.stat().st_mtime + 1.0,) * 2)
+    code = ("import navenv; navenv.log_to_stderr(); from navenv import _compile_notice as C; "
+            "import sys; print('-', file=sys.stderr); C.announce('batch'); C.announce('one'); "
+            "C.announce('one')")  # fmt: skip
+    out = _python(code, tmp_path)
+    assert out.returncode == 0, out.stderr
+    before, after = out.stderr.split("-\n")
+    assert before == ""  # the import: the cache is warm for the batch path
+    assert after.count("compiling") == 1 and "one-copy kernel" in after, after
+    # With every entry point cold, the line at import is the only one.
+    index.unlink()
+    out = _python(code, tmp_path)
+    before, after = out.stderr.split("-\n")
+    assert "compiling the simulation kernels" in before and after == "", out.stderr
+
+
 def test_every_command_of_train_and_benchmarks_attaches_the_notice():
     """A command run as ``python -m train.X`` shows the one-off compile notice: its
     ``__main__`` block (or the ``main`` it calls) attaches the library's log handler."""

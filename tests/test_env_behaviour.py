@@ -814,6 +814,31 @@ def test_trajectory_is_public_and_needs_a_render_mode():
         navenv.parallel_env().trajectory()
 
 
+@pytest.mark.parametrize(("spec", "kwargs"), [
+    ("event:0.4", {}), ("event:0.2", {"observe_age": True, "horizon": 2.0}),
+    ("periodic:0.5", {"action_mode": "broadcast"}), ("combined:0.01,0.2,0.5,0.04", {}),
+    ("decaying:0.01,0.3,0.5", {"observe_age": True})])  # fmt: skip
+def test_an_episode_on_the_batched_core_is_the_envs_episode_bit_for_bit(spec, kwargs):
+    # The main job draws its episode figure on the batched core (so that it never compiles the
+    # one-copy kernel): the figure must be the PettingZoo env's episode.
+    from agents.spec import make_policy
+
+    env = navenv.parallel_env(render_mode="rgb_array", **kwargs)
+    policy = make_policy(spec)
+    obs, _ = env.reset(seed=10**6)
+    policy.bind(env)
+    policy.reset(seed=10**6)
+    while env.agents:
+        obs, *_ = env.step(policy.act_dict(obs, env))
+    want = env.trajectory()
+    got = ncs_v0.episode_on_core(make_policy(spec), 10**6, **kwargs)
+    assert len(want.broadcasts) > 4 and got.broadcasts == want.broadcasts
+    np.testing.assert_array_equal(got.t, want.t)
+    for layer in ("ideal", "navigator", "real"):
+        np.testing.assert_array_equal(getattr(got, layer).y, getattr(want, layer).y)
+    np.testing.assert_array_equal(got.error(), want.error())
+
+
 def test_a_named_scenario_takes_its_own_keywords_directly():
     env = navenv.parallel_env(scenario="consensus", num_agents=10)
     assert len(env.possible_agents) == 10

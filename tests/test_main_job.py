@@ -19,7 +19,10 @@ def test_main_job_trains_evaluates_and_writes_its_files(tmp_path, trainer):
     from train.main import main
 
     out = tmp_path / "main"
-    main([*TINY[trainer], "--episodes", "2", "--target-episodes", "2", "--out", str(out)])
+    # ES asks for the search at its own rate; PPO leaves it to the default, which skips it
+    # with fewer than 50 held-out episodes.
+    target = ["--target-episodes", "2"] if trainer == "es" else []
+    main([*TINY[trainer], "--episodes", "2", *target, "--out", str(out)])
     for name in ("pareto.png", "episode.png", "evaluation.json", "summary.json"):
         assert (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
@@ -28,6 +31,7 @@ def test_main_job_trains_evaluates_and_writes_its_files(tmp_path, trainer):
     d = summary["learned"]["envelope_difference"]  # against the tuned front
     assert {"envelope_error", "broadcast_rate", "relative"} <= set(d) or "reason" in d
     assert [row["rate"] for row in summary["table"]] == [0.8, 1.2, 2.0, 5.0]
+    assert ("at_own_rate" in summary) is (trainer == "es")
     if trainer == "es":
         # Its base is the front's best threshold rule on *training* episodes.
         assert summary["base"] and not summary["base"].endswith("@threshold")

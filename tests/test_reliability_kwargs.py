@@ -340,6 +340,9 @@ def _cases() -> dict:
         "navenv.ncs_v0.NCSParallelEnv": lambda: _call(_obj("navenv.ncs_v0.NCSParallelEnv")),
         "navenv.ncs_v0.batched_env": lambda: _call(_obj("navenv.ncs_v0.batched_env"), 2),
         "navenv.ncs_v0.env": lambda: _call(_obj("navenv.ncs_v0.env")),
+        "navenv.ncs_v0.episode_on_core": lambda: _call(
+            _obj("navenv.ncs_v0.episode_on_core"), _obj("agents.spec.make_policy")("event:0.4"), 0
+        ),
         "navenv.ncs_v0.gym_env": lambda: _call(_obj("navenv.ncs_v0.gym_env")),
         "navenv.ncs_v0.parallel_env": lambda: _call(_obj("navenv.ncs_v0.parallel_env")),
         "navenv.ncs_v0.raw_env": lambda: _call(_obj("navenv.ncs_v0.raw_env")),

@@ -1,14 +1,19 @@
-"""navenv._warmup: the cold compile's two parts in processes side by side, only when cold."""
+"""navenv._warmup: the cold compile's parts in processes side by side, only the cold ones, only
+the paths a command runs."""
 
 from __future__ import annotations
 
+import os
+import pathlib
 import subprocess
 import sys
+import time
 
 import pytest
 
+import navenv
+from navenv import _compile_notice as CN
 from navenv import _warmup
-
 
 _POPEN = subprocess.Popen
 
@@ -19,29 +24,51 @@ class _Spawned(list):
         return _POPEN(["true"])
 
 
+def _code(*parts: str) -> str:
+    return "from navenv._warmup import compile_part; " + "; ".join(f"compile_part({p!r})"
+                                                                   for p in parts)
+
+
 def test_a_warm_cache_compiles_in_this_process_only(monkeypatch):
     spawned = _Spawned()
     monkeypatch.setattr(_warmup.subprocess, "Popen", spawned)
-    monkeypatch.setattr(_warmup, "_cold", lambda: False)
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: False)
+    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
     _warmup.compile_all()
     assert spawned == []
 
 
-def test_a_cold_cache_compiles_each_part_in_a_process_of_its_own(monkeypatch):
+def test_a_cold_cache_compiles_each_cold_part_in_a_process_of_its_own(monkeypatch):
     spawned = _Spawned()
     monkeypatch.setattr(_warmup.subprocess, "Popen", spawned)
-    monkeypatch.setattr(_warmup, "_cold", lambda: True)
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: True)
     monkeypatch.setattr(_warmup, "_cores", lambda: 2)
     done = []
     monkeypatch.setattr(_warmup, "compile_part", done.append)
     _warmup.compile_all()
-    assert [a[-1] for a in spawned] == [f"from navenv._warmup import compile_part; "
-                                        f"compile_part({p!r})" for p in _warmup.PARTS]
+    # One process per core, each path's kernel and step together (they balance best).
+    assert [a[-1] for a in spawned] == [_code("one", "one_step"), _code("batch", "batch_step")]
     assert done == list(_warmup.PARTS)  # then loaded here (or compiled, if a process failed)
+    # A command that runs the batched core alone compiles its two parts, nothing of one copy.
+    spawned.clear(), done.clear()
+    _warmup.compile_all(paths=("batch",))
+    assert [a[-1] for a in spawned] == [_code("batch"), _code("batch_step")]
+    assert done == ["batch", "batch_step"]
+    # Only the cold parts go to processes; a single cold part compiles here, as it would alone.
+    spawned.clear(), done.clear()
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: part in ("one", "batch_step"))
+    _warmup.compile_all()
+    assert [a[-1] for a in spawned] == [_code("one"), _code("batch_step")]
+    spawned.clear()
+    _warmup.compile_all(paths=("one",))
+    assert spawned == []
     monkeypatch.setattr(_warmup, "_cores", lambda: 1)
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: True)
     spawned.clear()
     _warmup.compile_all()
     assert spawned == []  # one core: nothing to run side by side
+    with pytest.raises(ValueError, match="paths"):
+        _warmup.compile_all(paths=("gpu",))
 
 
 def test_an_interrupted_warm_up_leaves_no_compile_running(monkeypatch):
@@ -52,7 +79,7 @@ def test_an_interrupted_warm_up_leaves_no_compile_running(monkeypatch):
         return started[-1]
 
     monkeypatch.setattr(_warmup.subprocess, "Popen", popen)
-    monkeypatch.setattr(_warmup, "_cold", lambda: True)
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: True)
     monkeypatch.setattr(_warmup, "_cores", lambda: 2)
     real_wait = _POPEN.wait
 
@@ -65,28 +92,96 @@ def test_an_interrupted_warm_up_leaves_no_compile_running(monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         _warmup.compile_all()
     monkeypatch.setattr(_POPEN, "wait", real_wait)
-    assert len(started) == len(_warmup.PARTS)
+    assert len(started) == 2
     assert all(p.wait(timeout=10) is not None for p in started)  # killed, not left running
 
 
-def test_precompile_runs_only_on_a_cold_cache_with_cores_to_spare(monkeypatch):
+def test_precompile_runs_only_on_a_cold_path_with_cores_to_spare(monkeypatch):
     ran = []
-    monkeypatch.setattr(_warmup, "compile_all", lambda parallel=None: ran.append(parallel))
+
+    class Pending:
+        def join(self):
+            ran.append("joined")
+
+    def start(paths=(), parallel=None):
+        ran.append((parallel, paths))
+        return Pending()
+
+    monkeypatch.setattr(_warmup, "start", start)
     for cold, cores, expect in ((False, 2, False), (True, 1, False), (True, 2, True)):
-        monkeypatch.setattr(_warmup, "_cold", lambda c=cold: c)
+        monkeypatch.setattr(_warmup, "part_is_cold", lambda part, c=cold: c)
         monkeypatch.setattr(_warmup, "_cores", lambda n=cores: n)
         assert _warmup.precompile() is expect
-    assert ran == [True]
+    assert ran == [(True, ("one", "batch")), "joined"]
+    # The one-copy path cold does not make a batch-only command compile.
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: part.startswith("one"))
+    assert _warmup.start_precompile(paths=("batch",)) is None
+    assert _warmup.precompile(paths=("one",)) is True
+
+
+def test_the_schedule_balances_the_parts_over_the_cores():
+    assert _warmup.schedule(list(_warmup.PARTS), 4) == [["one"], ["batch"], ["batch_step"],
+                                                        ["one_step"]]  # fmt: skip
+    assert _warmup.schedule(["one_step", "batch_step", "batch"], 2) == [["batch"],
+                                                                        ["batch_step",
+                                                                         "one_step"]]  # fmt: skip
+    assert _warmup.schedule(["batch"], 2) == [["batch"]]
+
+
+def test_a_compile_left_unjoined_is_killed_when_the_process_exits(tmp_path):
+    # The main job imports its trainer while the parts compile; Ctrl-C then must not leave
+    # them running.
+    code = ("import subprocess, sys; from navenv import _warmup; "
+            "p = subprocess.Popen(['sleep', '60']); print(p.pid, flush=True); "
+            "_warmup.Compiling([], [p]); raise KeyboardInterrupt")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=30)  # fmt: skip
+    assert out.returncode != 0 and "KeyboardInterrupt" in out.stderr
+    pid = int(out.stdout.split()[0])
+    with pytest.raises(ProcessLookupError):
+        for _ in range(50):  # killed by the exit handler (then reaped by init)
+            os.kill(pid, 0)
+            time.sleep(0.1)
+
+
+def test_a_part_is_cold_until_its_own_entry_point_or_step_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "nb"))
+    monkeypatch.setenv("NAVENV_CACHE_DIR", str(tmp_path / "nv"))
+    monkeypatch.delenv("NAVENV_SPECIALISE", raising=False)
+    from navenv import _codegen
+
+    # Only this test's folders (not the per-user fallback, nor steps this process loaded).
+    monkeypatch.setattr(_codegen, "_cache_dirs", lambda: [tmp_path / "nv" / "steps"])
+    monkeypatch.setattr(_codegen, "_loaded", {})
+    assert all(_warmup.part_is_cold(p) for p in _warmup.PARTS)
+    source = pathlib.Path(_warmup.__file__).with_name("_kernel.py")
+    folder = CN.cache_dirs(source)[0]
+    folder.mkdir(parents=True)
+    index = folder / "_kernel.advance_many-1918.py311.nbi"
+    index.write_bytes(b"")
+    stamp = source.stat().st_mtime + 1
+    os.utime(index, (stamp, stamp))
+    assert not _warmup.part_is_cold("batch")
+    assert _warmup.part_is_cold("one")  # another entry point's index does not count
+    os.utime(index, (stamp - 2, stamp - 2))  # older than the kernel's source: stale
+    assert _warmup.part_is_cold("batch")
+    key = _codegen._key(navenv.scenarios.paper(), True)[0]
+    (tmp_path / "nv" / "steps").mkdir(parents=True)
+    (tmp_path / "nv" / "steps" / f"step_{key}.ok").touch()  # written after its compile
+    assert not _warmup.part_is_cold("batch_step") and _warmup.part_is_cold("one_step")
+    monkeypatch.setenv("NAVENV_SPECIALISE", "0")  # no generated steps: nothing to compile
+    assert not _warmup.part_is_cold("one_step") and not _warmup.part_is_cold("batch_step")
+    with pytest.raises(ValueError, match="part"):
+        _warmup.part_is_cold("gpu")
 
 
 def test_the_parts_run_in_a_fresh_process_and_leave_the_cache_warm():
     # What the processes run, for real (the suite's cache is warm: loads, seconds).
     for part in _warmup.PARTS:
-        out = subprocess.run([sys.executable, "-c", "from navenv._warmup import compile_part; "
-                              f"compile_part({part!r})"], capture_output=True, text=True,
-                             timeout=300)  # fmt: skip
+        out = subprocess.run([sys.executable, "-c", _code(part)], capture_output=True,
+                             text=True, timeout=300)  # fmt: skip
         assert out.returncode == 0, out.stderr
-    assert not _warmup._cold()
+    assert not any(_warmup.part_is_cold(p) for p in _warmup.PARTS)
 
 
 def test_an_unknown_part_is_refused():

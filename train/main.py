@@ -25,6 +25,7 @@ and under the paper's event trigger) and ``summary.json`` in ``--out`` (default
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import time
@@ -49,20 +50,14 @@ def episode_figure(learned: str, out: Path, seed: int, env_kwargs=None,
     import matplotlib.pyplot as plt
 
     from agents.spec import make_policy
-    from navenv.ncs_v0 import parallel_env
+    from navenv.ncs_v0 import episode_on_core
     from navenv.render import plot_trajectories
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=110, sharey=True)
     for ax, spec, name in ((axes[0], learned, title),
                            (axes[1], "event:0.4", "event trigger, eps = 0.4")):  # fmt: skip
-        env = parallel_env(render_mode="rgb_array", **(env_kwargs or {}))
-        policy = make_policy(spec)
-        obs, _ = env.reset(seed=seed)
-        policy.bind(env)
-        policy.reset(seed=seed)
-        while env.agents:
-            obs, *_ = env.step(policy.act_dict(obs, env))
-        traj = env.trajectory()
+        # On the batched core, as the training and the evaluation: the run compiles one path.
+        traj = episode_on_core(make_policy(spec), seed, **(env_kwargs or {}))
         plot_trajectories(traj, ax=ax)
         n_b = len(traj.broadcasts)
         ax.set_title(f"{name}: {n_b} broadcasts")
@@ -243,6 +238,12 @@ def train_ppo(args, out: Path) -> tuple[str, dict]:
 #: The ES trainer's flags and their defaults (``--trainer es``).
 ES_DEFAULTS = {"generations": 40, "population": 48, "es_episodes": 32, "eval_every": 10,
                "eval_episodes": 200, "base": None}  # fmt: skip
+#: Training episodes of the search at the learned rate (``train.tune.tune_at_rate``), and the
+#: held-out episodes below which it is skipped unless asked for. Its point's slice has differed
+#: from the tuned envelope by about 1 % where measured (the main job -4.2 % against -3.0 %, an
+#: ES seed -4.5 % against -4.3 %: the envelope the stricter bar both times), inside the paired
+#: CI of fewer episodes (+-14 % at 10, about +-3 % at 50); at 10 episodes it is most of the run.
+TARGET_EPISODES, TARGET_MIN_HELDOUT = 48, 50
 #: The PPO trainer's (``--trainer ppo``). The return first dips (towards large thresholds)
 #: and passes its start after about 600k agent-steps.
 PPO_DEFAULTS = {"timesteps": 1_000_000}
@@ -258,9 +259,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--episodes", type=int, default=100, help="held-out evaluation episodes")
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--out", default="results/main", help="output folder (overwritten)")
-    ap.add_argument("--target-episodes", type=int, default=48,
+    ap.add_argument("--target-episodes", type=int, default=None,
                     help="training episodes of the search for the best analytic point at the "
-                    "learned policy's own rate (0: skip it)")
+                    f"learned policy's own rate (0: skip it; default {TARGET_EPISODES} when "
+                    f"--episodes is {TARGET_MIN_HELDOUT} or more, else 0: the few-percent "
+                    "difference it makes is inside the CI of fewer held-out episodes)")
     # Each trainer's flags default to None here and get their values once the trainer is
     # known, so that a flag of the other trainer is refused instead of silently ignored.
     es = ap.add_argument_group("--trainer es")
@@ -286,9 +289,22 @@ def main(argv=None) -> dict:
     for key, value in own.items():
         if getattr(args, key) is None:
             setattr(args, key, value)
-    from navenv._warmup import precompile
+    if args.target_episodes is None:
+        args.target_episodes = TARGET_EPISODES if args.episodes >= TARGET_MIN_HELDOUT else 0
+        if not args.target_episodes:
+            print(f"(the search for the best analytic point at the learned rate is skipped with "
+                  f"fewer than {TARGET_MIN_HELDOUT} held-out episodes; --target-episodes "
+                  f"{TARGET_EPISODES} runs it)", flush=True)  # fmt: skip
+    from navenv._warmup import start_precompile
 
-    precompile()  # a first run compiles both paths side by side (a warm cache: nothing)
+    # Training, evaluation and figures all run the batched core: a first run compiles its
+    # kernel and generated step side by side (a warm cache: nothing), while this process
+    # imports the trainer (torch, SB3: seconds).
+    compiling = start_precompile(paths=("batch",))
+    for module in ("train.evaluate", f"train.{args.trainer}"):
+        importlib.import_module(module)
+    if compiling is not None:
+        compiling.join()
 
     from train.evaluate import format_table, pareto_plot, write_json
 
