@@ -3,9 +3,10 @@
 ``python -m navenv._warmup`` is what CI runs before the tests, so that parallel test workers
 load the numba cache instead of compiling the same kernels side by side.
 
-The compile has four parts that share no entry point: the kernel for one copy (``simulate``,
-the PettingZoo env), the kernel over copies (the batched core), and each path's generated step
-of the network (``navenv._codegen``, a C callback the kernel calls through its address). On a
+The compile has five parts that share no entry point: the kernel for one copy (``simulate``,
+the PettingZoo env), the kernel over copies (the batched core), the env's own helpers, and each
+path's generated step of the network (``navenv._codegen``, a C callback the kernel calls
+through its address). On a
 cold cache with more than one core the cold parts compile in processes side by side, one per
 core (:func:`schedule`); this process then loads them from the disk cache. A command that runs
 one path only asks for that path (the main job: the batch alone). Numba writes each cache file
@@ -19,14 +20,15 @@ from __future__ import annotations
 import atexit
 import contextlib
 import os
+import pathlib
 import subprocess
 import sys
 import time
 
 #: The parts of the compile that share no entry point.
-PARTS = ("one", "one_step", "batch", "batch_step")
+PARTS = ("one", "one_step", "batch", "batch_step", "env")
 #: The parts each path needs.
-PATHS = {"one": ("one", "one_step"), "batch": ("batch", "batch_step")}
+PATHS = {"one": ("one", "one_step", "env"), "batch": ("batch", "batch_step", "env")}
 
 
 @contextlib.contextmanager
@@ -51,10 +53,10 @@ def _paper():
 
 
 def compile_part(part: str) -> None:
-    """Compile (or load) one part of :data:`PARTS`: ``"one"`` the single-copy kernel (simulate,
-    the env's step with and without a channel), ``"batch"`` the kernel over copies (the
-    batched core's step, with and without a channel), ``"one_step"`` and ``"batch_step"`` the
-    paper network's generated steps."""
+    """Compile (or load) one part of :data:`PARTS`: ``"one"`` the single-copy kernel
+    (``simulate``, with and without a channel), ``"batch"`` the kernel over copies, ``"env"``
+    the env's own helpers (``_env_kernel``), ``"one_step"`` and ``"batch_step"`` the paper
+    network's generated steps."""
     import numpy as np
 
     import navenv
@@ -64,15 +66,9 @@ def compile_part(part: str) -> None:
         _codegen.step_function(_paper(), force=True, batched=part == "batch_step")
     elif part == "one":
         with _generic_kernel():
-            navenv.simulate(_paper(), triggers.Event(0.4), np.zeros(4), 0.01)
-            for channel in (None, "delay:0.01"):  # the env's step, and with a channel
-                env = navenv.parallel_env(max_cycles=2, channel=channel)
-                env.reset(seed=0)
-                env.step({a: 0.0 for a in env.agents})
+            for channel in (None, "delay:0.01"):
+                navenv.simulate(_paper(), triggers.Event(0.4), np.zeros(4), 0.01, channel=channel)
     elif part == "batch":
-        # The kernel alone: the env's own compiled helpers (``_env_kernel``, about 4 s) are
-        # the one-copy part's, or compile in the command that steps a batched core, as they
-        # would after this part in its process.
         from navenv.simulator import advance, initial_state, set_trigger
 
         net, trig = _paper(), triggers.Event(0.4)
@@ -81,6 +77,20 @@ def compile_part(part: str) -> None:
         set_trigger(st, trig, 4)
         with _generic_kernel():
             advance(net, st, 2, 1e-3, trig, threads=2)  # threads: the same entry point
+    elif part == "env":
+        # With the kernel stubbed out: the helpers' types do not depend on what it computes
+        # (the env ignores what it returns), so they compile apart from it, side by side.
+        from navenv import env_core
+
+        kernel = env_core.advance
+        env_core.advance = lambda *args, **kwargs: None
+        try:
+            for copies, channel in ((1, None), (2, None), (2, "delay:0.01")):
+                core = navenv.ncs_v0.batched_env(copies, max_cycles=2, channel=channel)
+                core.reset(seed=0)
+                core.step(np.zeros((core.B, core.N)))
+        finally:
+            env_core.advance = kernel
     else:
         raise ValueError(f"part: {part!r} is not one of {PARTS}")
 
@@ -92,6 +102,9 @@ def part_is_cold(part: str) -> bool:
     try:
         if part in PATHS:
             return _compile_notice.path_is_cold(part)
+        if part == "env":
+            source = pathlib.Path(__file__).with_name(_compile_notice.COMPILED[1])
+            return _compile_notice.is_cold(source, function="finish_step")
         if part in ("one_step", "batch_step"):
             from navenv import _codegen
 
@@ -109,7 +122,7 @@ def _parts(paths) -> list[str]:
 
 
 #: Each part's compile in CPU seconds, relative (2026-12-24): what :func:`schedule` balances.
-COST = {"one": 38.0, "batch": 34.0, "batch_step": 11.0, "one_step": 4.0}
+COST = {"one": 34.0, "batch": 34.0, "batch_step": 11.0, "env": 4.5, "one_step": 4.0}
 
 
 def schedule(parts: list[str], cores: int) -> list[list[str]]:

@@ -42,7 +42,7 @@ def batched_env(num_envs: int = 1, **kwargs) -> NCSCore:
     return NCSCore(num_envs, **kwargs)
 
 
-def instant(core: NCSCore, b: int, bcount) -> tuple:
+def _instant(core: NCSCore, b: int, bcount) -> tuple:
     """Copy ``b`` of ``core`` now, as the render history records it: ``(t, outputs of each
     layer, broadcasts of the step)``."""
     y = {k: np.einsum("imn,in->im", core._C, core._view(k)[:, :, b])
@@ -50,8 +50,8 @@ def instant(core: NCSCore, b: int, bcount) -> tuple:
     return float(core.state.kstep[b] * core.cfg.substep), y, np.asarray(bcount).copy()
 
 
-def trajectory_of(history: list):
-    """A history of :func:`instant` as the trajectory ``NCSParallelEnv.trajectory`` returns."""
+def _trajectory_of(history: list):
+    """A history of :func:`_instant` as the trajectory ``NCSParallelEnv.trajectory`` returns."""
     from types import SimpleNamespace
 
     t = np.array([h[0] for h in history])
@@ -78,14 +78,14 @@ def episode_on_core(policy, seed: int, **env_kwargs):
     policy.bind(core)
     policy.reset(seed=seed)
     obs, _ = core.reset(seed=seed)
-    history = [instant(core, 0, np.ones(core.N, dtype=np.int64))]
+    history = [_instant(core, 0, np.ones(core.N, dtype=np.int64))]
     for _ in range(core.cfg.max_cycles):
         state = core.state_array() if policy.needs_state else None
         obs, _, term, trunc, info = core.step(policy.act(obs, state=state))
-        history.append(instant(core, 0, info["broadcasts"][0]))
+        history.append(_instant(core, 0, info["broadcasts"][0]))
         if term[0, 0] or trunc[0, 0]:
             break
-    return trajectory_of(history)
+    return _trajectory_of(history)
 
 
 #: The per-agent info keys of every step and reset (``error_bound_a_posteriori`` besides).
@@ -382,7 +382,7 @@ class NCSParallelEnv(ParallelEnv):
     # -- rendering -----------------------------------------------------------------------------
     def _record(self, bcount) -> None:
         if self.render_mode is not None:
-            self._history.append(instant(self.core, 0, bcount))
+            self._history.append(_instant(self.core, 0, bcount))
 
     def trajectory(self):
         """The episode so far (needs a ``render_mode``): ``t``, the ``ideal``, ``navigator`` and
@@ -393,7 +393,7 @@ class NCSParallelEnv(ParallelEnv):
                 "trajectory() records nothing without a render_mode: make the env with "
                 "render_mode='rgb_array'"
             )
-        return trajectory_of(self._history)
+        return _trajectory_of(self._history)
 
     def render(self, mode: str | None = None):
         """``"rgb_array"``: the episode so far (outputs of every layer, broadcast ticks) as an

@@ -46,14 +46,15 @@ def test_a_cold_cache_compiles_each_cold_part_in_a_process_of_its_own(monkeypatc
     done = []
     monkeypatch.setattr(_warmup, "compile_part", done.append)
     _warmup.compile_all()
-    # One process per core, each path's kernel and step together (they balance best).
-    assert [a[-1] for a in spawned] == [_code("one", "one_step"), _code("batch", "batch_step")]
+    # One process per core, balanced by the parts' costs.
+    assert [a[-1] for a in spawned] == [_code("one", "batch_step"),
+                                        _code("batch", "env", "one_step")]  # fmt: skip
     assert done == list(_warmup.PARTS)  # then loaded here (or compiled, if a process failed)
-    # A command that runs the batched core alone compiles its two parts, nothing of one copy.
+    # A command that runs the batched core alone compiles its parts, nothing of one copy.
     spawned.clear(), done.clear()
     _warmup.compile_all(paths=("batch",))
-    assert [a[-1] for a in spawned] == [_code("batch"), _code("batch_step")]
-    assert done == ["batch", "batch_step"]
+    assert [a[-1] for a in spawned] == [_code("batch"), _code("batch_step", "env")]
+    assert done == ["batch", "batch_step", "env"]
     # Only the cold parts go to processes; a single cold part compiles here, as it would alone.
     spawned.clear(), done.clear()
     monkeypatch.setattr(_warmup, "part_is_cold", lambda part: part in ("one", "batch_step"))
@@ -121,7 +122,7 @@ def test_precompile_runs_only_on_a_cold_path_with_cores_to_spare(monkeypatch):
 
 def test_the_schedule_balances_the_parts_over_the_cores():
     assert _warmup.schedule(list(_warmup.PARTS), 4) == [["one"], ["batch"], ["batch_step"],
-                                                        ["one_step"]]  # fmt: skip
+                                                        ["env", "one_step"]]  # fmt: skip
     assert _warmup.schedule(["one_step", "batch_step", "batch"], 2) == [["batch"],
                                                                         ["batch_step",
                                                                          "one_step"]]  # fmt: skip
@@ -169,6 +170,12 @@ def test_a_part_is_cold_until_its_own_entry_point_or_step_is_cached(tmp_path, mo
     (tmp_path / "nv" / "steps").mkdir(parents=True)
     (tmp_path / "nv" / "steps" / f"step_{key}.ok").touch()  # written after its compile
     assert not _warmup.part_is_cold("batch_step") and _warmup.part_is_cold("one_step")
+    assert _warmup.part_is_cold("env")
+    env_index = folder / "_env_kernel.finish_step-300.py311.nbi"
+    env_index.write_bytes(b"")
+    env_stamp = source.with_name("_env_kernel.py").stat().st_mtime + 1
+    os.utime(env_index, (env_stamp, env_stamp))
+    assert not _warmup.part_is_cold("env")
     monkeypatch.setenv("NAVENV_SPECIALISE", "0")  # no generated steps: nothing to compile
     assert not _warmup.part_is_cold("one_step") and not _warmup.part_is_cold("batch_step")
     with pytest.raises(ValueError, match="part"):
