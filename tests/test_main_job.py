@@ -35,6 +35,22 @@ def test_main_job_trains_evaluates_and_writes_its_files(tmp_path, trainer):
     if trainer == "es":
         # Its base is the front's best threshold rule on *training* episodes.
         assert summary["base"] and not summary["base"].endswith("@threshold")
+    # Its episode figure runs on the batched core: the PettingZoo env's episode of the learned
+    # policy, bit for bit (the MLP sees two rows instead of one).
+    from agents.spec import make_policy
+    from navenv import ncs_v0, parallel_env
+
+    learned = f"torch:{out / 'es'}" if trainer == "es" else f"sb3:{out / 'ppo' / 'model.zip'}"
+    kwargs = {"observe_age": True} if trainer == "es" else {}
+    env, policy = parallel_env(render_mode="rgb_array", **kwargs), make_policy(learned)
+    obs, _ = env.reset(seed=10**6)
+    policy.bind(env)
+    policy.reset(seed=10**6)
+    while env.agents:
+        obs, *_ = env.step(policy.act_dict(obs, env))
+    want, got = env.trajectory(), ncs_v0.episode_on_core(make_policy(learned), 10**6, **kwargs)
+    assert got.broadcasts == want.broadcasts and len(got.broadcasts) > 4
+    assert (got.navigator.y == want.navigator.y).all() and (got.real.y == want.real.y).all()
 
 
 @pytest.mark.parametrize(("flags", "named"), [(["--timesteps", "20000"], "--timesteps"),
