@@ -17,6 +17,10 @@ hits both sides. Printed: every pair and the median of each side.
   scenario's env, what the tuning evaluates), one thread, best of 3, in agent-substeps/s;
 - ``--compile``: the cold compile of ``simulate`` and an env step (``benchmarks.compile_times
   --what all``'s measurement) with empty numba and step caches, in seconds of CPU;
+- ``--first-run``: the README's first run with empty numba and step caches and then warm
+  (``python -m train --trainer ppo --timesteps 20000 --episodes 10``), and the tests' warm-up
+  (``python -m navenv._warmup``) with empty caches of its own, in seconds of wall and of CPU
+  (the commands' and their compile processes');
 - ``--threads``: small calls with threads, what an env step of B copies runs (50 substeps,
   B = 16 to 1024, one and two threads), in copy-substeps/s;
 - ``--digests``: sha256 of results (``simulate`` with the event and the dynamic rule, batched
@@ -240,6 +244,29 @@ navenv.simulate(navenv.scenarios.paper(), navenv.triggers.Event(0.4), np.zeros(4
 print(json.dumps({"cold compile, simulate and env (s of CPU)": time.process_time() - cpu0}))
 """
 
+_FIRST_RUN = r"""
+import json, os, resource, subprocess, sys, tempfile, time
+
+def timed(cmd, **env):
+    # Children's CPU: the command's and that of the compile processes it waited for.
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, **env})
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.perf_counter() - t0, r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime
+
+out = {}
+with tempfile.TemporaryDirectory() as tmp:
+    job = [sys.executable, "-m", "train", "--trainer", "ppo", "--timesteps", "20000",
+           "--episodes", "10", "--out", os.path.join(tmp, "main")]
+    for key in ("empty caches", "warm"):
+        out[f"main job, {key} (s)"], out[f"main job, {key} (s of CPU)"] = timed(job)
+    out["warm-up, empty caches (s)"], out["warm-up, empty caches (s of CPU)"] = timed(
+        [sys.executable, "-m", "navenv._warmup"], NUMBA_CACHE_DIR=os.path.join(tmp, "nb"),
+        NAVENV_CACHE_DIR=os.path.join(tmp, "nv"))
+print(json.dumps(out))
+"""
+
 
 def _run(tree: Path, code: str, fresh_caches: bool, **extra_env: str) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree), **extra_env}
@@ -264,6 +291,9 @@ def main(argv=None) -> dict:
     )
     what.add_argument("--rules", action="store_true",
                       help="measure the rules natively over whole episodes instead (B = 768)")
+    what.add_argument("--first-run", action="store_true",
+                      help="measure the main job's first run and the warm-up instead (empty "
+                      "caches; minutes per pair)")
     what.add_argument("--threads", action="store_true",
                       help="measure small threaded calls instead (one env step's 50 substeps)")
     what.add_argument("--digests", action="store_true",
@@ -272,8 +302,10 @@ def main(argv=None) -> dict:
     if args.digests:
         args.pairs = 1
     here = Path(__file__).resolve().parents[1]
-    code = (_COMPILE if args.compile else _ONE if args.one else _THREADS if args.threads
-            else _RULES if args.rules else _DIGESTS if args.digests else _CORE)
+    code = (_COMPILE if args.compile else _FIRST_RUN if args.first_run else _ONE if args.one
+            else _THREADS if args.threads else _RULES if args.rules
+            else _DIGESTS if args.digests else _CORE)  # fmt: skip
+    cold = args.compile or args.first_run  # each measurement with empty caches
     sides: dict[str, list[dict]] = {"base": [], "this tree": []}
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "base"
@@ -282,10 +314,10 @@ def main(argv=None) -> dict:
         try:
             print(f"benchmarks.ab: {args.base} in {base}; each measurement runs in a fresh "
                   "process of each tree in turn"
-                  + ("" if args.compile or args.digests
+                  + ("" if cold or args.digests
                      else " (first, the one-off compile of both trees: 1-3 min)"),
                   flush=True)  # fmt: skip
-            if not (args.compile or args.digests):
+            if not (cold or args.digests):
                 # Compile both once, outside the timings, the generated steps included: they
                 # are cached per kernel source, and a tree whose steps are not cached yet would
                 # run the generic kernel until compiling them pays (5x slower here).
@@ -293,7 +325,7 @@ def main(argv=None) -> dict:
                 _run(here, code, False, NAVENV_SPECIALISE="1")
             for k in range(args.pairs):
                 for side, tree in (("base", base), ("this tree", here))[:: 1 if k % 2 == 0 else -1]:
-                    sides[side].append(_run(tree, code, args.compile))
+                    sides[side].append(_run(tree, code, cold))
                     print(f"pair {k + 1}, {side}: " + json.dumps(sides[side][-1]), flush=True)
         finally:
             subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(base)],

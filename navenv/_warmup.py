@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import os
 import pathlib
 import subprocess
@@ -46,6 +47,7 @@ def _generic_kernel():
             os.environ["NAVENV_SPECIALISE"] = before
 
 
+@functools.cache
 def _paper():
     import navenv
 
@@ -170,30 +172,35 @@ class Compiling:
             compile_part(part)  # loads what the processes cached (or compiles what failed)
 
 
-def start(paths=tuple(PATHS), parallel: bool | None = None) -> Compiling:
-    """Start compiling the parts of ``paths``: the cold ones in processes side by side when
-    ``parallel`` (by default when more than one core is free); the caller may work meanwhile
-    and then calls :meth:`Compiling.join`."""
-    parts = _parts(paths)
-    if parallel is None:
-        parallel = _cores() > 1
-    cold = [p for p in parts if part_is_cold(p)] if parallel else []
+def _cold_parts(paths) -> list[str]:
+    return [p for p in _parts(paths) if part_is_cold(p)]
+
+
+def _start(paths, cold: list[str]) -> Compiling:
     procs = []
     if len(cold) > 1:
         procs = [subprocess.Popen([sys.executable, "-c", "from navenv._warmup import "
                                    "compile_part; " + "; ".join(f"compile_part({p!r})"
                                                                 for p in group)])
                  for group in schedule(cold, _cores())]  # fmt: skip
-    return Compiling(parts, procs)
+    return Compiling(_parts(paths), procs)
+
+
+def start(paths=tuple(PATHS), parallel: bool | None = None) -> Compiling:
+    """Start compiling the parts of ``paths``: the cold ones in processes side by side when
+    ``parallel`` (by default when more than one core is free); the caller may work meanwhile
+    and then calls :meth:`Compiling.join`."""
+    if parallel is None:
+        parallel = _cores() > 1
+    return _start(paths, _cold_parts(paths) if parallel else [])
 
 
 def start_precompile(paths=tuple(PATHS)) -> Compiling | None:
     """Before a command that runs the given paths: on a cold cache with more than one core,
     :func:`start` their parts side by side, instead of one part after the other as they are
     first used; None on a warm cache (nothing to do)."""
-    if _cores() < 2 or not any(part_is_cold(p) for p in _parts(paths)):
-        return None
-    return start(paths, parallel=True)
+    cold = _cold_parts(paths) if _cores() > 1 else []
+    return _start(paths, cold) if cold else None
 
 
 def precompile(paths=tuple(PATHS)) -> bool:

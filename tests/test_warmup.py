@@ -104,16 +104,16 @@ def test_precompile_runs_only_on_a_cold_path_with_cores_to_spare(monkeypatch):
         def join(self):
             ran.append("joined")
 
-    def start(paths=(), parallel=None):
-        ran.append((parallel, paths))
+    def start(paths, cold):
+        ran.append((paths, cold))
         return Pending()
 
-    monkeypatch.setattr(_warmup, "start", start)
+    monkeypatch.setattr(_warmup, "_start", start)
     for cold, cores, expect in ((False, 2, False), (True, 1, False), (True, 2, True)):
         monkeypatch.setattr(_warmup, "part_is_cold", lambda part, c=cold: c)
         monkeypatch.setattr(_warmup, "_cores", lambda n=cores: n)
         assert _warmup.precompile() is expect
-    assert ran == [(True, ("one", "batch")), "joined"]
+    assert ran == [(("one", "batch"), list(_warmup.PARTS)), "joined"]
     # The one-copy path cold does not make a batch-only command compile.
     monkeypatch.setattr(_warmup, "part_is_cold", lambda part: part.startswith("one"))
     assert _warmup.start_precompile(paths=("batch",)) is None
