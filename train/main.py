@@ -239,10 +239,11 @@ def train_ppo(args, out: Path) -> tuple[str, dict]:
 ES_DEFAULTS = {"generations": 40, "population": 48, "es_episodes": 32, "eval_every": 10,
                "eval_episodes": 200, "base": None}  # fmt: skip
 #: Training episodes of the search at the learned rate (``train.tune.tune_at_rate``), and the
-#: held-out episodes below which it is skipped unless asked for. Its point's slice has differed
-#: from the tuned envelope by about 1 % where measured (the main job -4.2 % against -3.0 %, an
-#: ES seed -4.5 % against -4.3 %: the envelope the stricter bar both times), inside the paired
-#: CI of fewer episodes (+-14 % at 10, about +-3 % at 50); at 10 episodes it is most of the run.
+#: held-out episodes below which it is skipped unless asked for. The learned policy's margin
+#: against its point's slice has differed from the margin against the tuned envelope by 0.2-1.2
+#: points where measured (the main job -4.2 % against -3.0 %; an ES seed -4.5 % against -4.7 %,
+#: the same front), inside the paired CI of fewer episodes (+-14 % at 10, about +-3 % at 50); at
+#: 10 episodes it is most of the run.
 TARGET_EPISODES, TARGET_MIN_HELDOUT = 48, 50
 #: The PPO trainer's (``--trainer ppo``). The return first dips (towards large thresholds)
 #: and passes its start after about 600k agent-steps.
@@ -262,8 +263,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--target-episodes", type=int, default=None,
                     help="training episodes of the search for the best analytic point at the "
                     f"learned policy's own rate (0: skip it; default {TARGET_EPISODES} when "
-                    f"--episodes is {TARGET_MIN_HELDOUT} or more, else 0: the few-percent "
-                    "difference it makes is inside the CI of fewer held-out episodes)")
+                    f"--episodes is {TARGET_MIN_HELDOUT} or more, else 0: the difference of "
+                    "a point or so that it makes is inside the CI of fewer held-out episodes)")
     # Each trainer's flags default to None here and get their values once the trainer is
     # known, so that a flag of the other trainer is refused instead of silently ignored.
     es = ap.add_argument_group("--trainer es")
