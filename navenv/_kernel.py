@@ -73,7 +73,7 @@ else:
     _numba_inline.apply()
 
     def jit(**kw):
-        return numba.njit(cache=True, **kw)
+        return numba.njit(**{"cache": True, **kw})
 
     _F64P = types.CPointer(types.float64)
     _I64P = types.CPointer(types.int64)
@@ -1926,3 +1926,41 @@ def advance_many(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, 
     scratch, steps = _setup(state.X, state.Q, dims, fast_addr, fast_on)
     _advance_inlined(0, state.X.shape[1], nsub, dt, state, force, net, dims, terms, trig,
                      lapnorm, xmax, out, channel, scratch, steps, callback)
+
+
+#: The callees of both entry points that ``type_callees`` compiles ahead: those their typing
+#: reaches last (about 40 % of the callees' compile), so that another process has them cached
+#: by the time it gets there (``navenv._warmup``'s "callees" part).
+TYPED_AHEAD = ("_phi_at", "rk4", "deliver_due", "_fire")
+
+
+@jit(cache=False)  # typed afresh at each use, so that a test sees what it types
+def type_callees(nsub, dt, state, force, net, dims, terms, trig, lapnorm, xmax, out, channel,
+                 fast_addr, fast_on, callback):
+    """Compile (into the cache) the callees of :data:`TYPED_AHEAD` with the types the entry
+    points give them, and run nothing: a call returns at once, but its typing compiles every
+    callee below it.
+
+    Numba compiles a callee when its caller's typing reaches the call, one after the other in
+    one process. Run in a second process while the first compiles an entry point, this takes
+    the callees that the entry point's typing reaches last; the entry point then loads them
+    from the cache. Each call mirrors one in ``_advance_chunk``: a call whose argument types
+    differ from the kernel's compiles a second signature, which the kernel does not use
+    (``tests/test_warmup.py`` checks that each callee's cache holds one signature)."""
+    state, force, dims, terms, trig, out, channel = _borrow(state, force, dims, terms, trig, out,
+                                                            channel)
+    net = _borrow_net(net)
+    sc = _setup(state.X, state.Q, dims, fast_addr, fast_on)[0]
+    if nsub >= 0:
+        return
+    X, H, Q = state.X, state.H, state.Q
+    chan, CF, CI = channel
+    ev, ev_count = out.ev, out.ev_count
+    N = dims[0]
+    b = state.kstep[0]
+    _phi_at(sc.tt[0], sc.Xn, H, Q, np.int64(0), net, dims, trig, lapnorm, dt, sc.PHI, sc.G, sc.tt,
+            sc.every, N)
+    rk4(sc.tb, dt, X, sc.Xn, sc.K, sc.Xs, sc.ts, H, Q, sc.W, net, dims, terms, np.int64(0),
+        np.int64(1), callback)
+    deliver_due(b, sc.tb[b] + dt, H, net, dims, chan, CF, CI, ev, ev_count)
+    _fire(sc.PHI, sc.tb[b], b, X, H, net, dims, out.bcount, ev, ev_count, chan, CF, CI)

@@ -6,7 +6,8 @@ load the numba cache instead of compiling the same kernels side by side.
 The compile has five parts that share no entry point: the kernel for one copy (``simulate``,
 the PettingZoo env), the kernel over copies (the batched core), the env's own helpers, and each
 path's generated step of the network (``navenv._codegen``, a C callback the kernel calls
-through its address). On a
+through its address). A sixth, "callees", compiles some of the kernels' callees ahead
+(``_kernel.type_callees``), for a kernel compiling in another process. On a
 cold cache with more than one core the cold parts compile in processes side by side, one per
 core (:func:`schedule`); this process then loads them from the disk cache. A command that runs
 one path only asks for that path (the main job: the batch alone). Numba writes each cache file
@@ -26,10 +27,13 @@ import subprocess
 import sys
 import time
 
-#: The parts of the compile that share no entry point.
-PARTS = ("one", "one_step", "batch", "batch_step", "env")
+#: The parts of the compile: five that share no entry point, and "callees".
+PARTS = ("callees", "one", "one_step", "batch", "batch_step", "env")
 #: The parts each path needs.
-PATHS = {"one": ("one", "one_step", "env"), "batch": ("batch", "batch_step", "env")}
+PATHS = {"one": ("callees", "one", "one_step", "env"),
+         "batch": ("callees", "batch", "batch_step", "env")}
+#: The parts whose entry point's typing compiles the callees of ``_kernel.TYPED_AHEAD``.
+KERNELS = ("one", "batch")
 
 
 @contextlib.contextmanager
@@ -58,7 +62,8 @@ def compile_part(part: str) -> None:
     """Compile (or load) one part of :data:`PARTS`: ``"one"`` the single-copy kernel
     (``simulate``, with and without a channel), ``"batch"`` the kernel over copies, ``"env"``
     the env's own helpers (``_env_kernel``), ``"one_step"`` and ``"batch_step"`` the paper
-    network's generated steps."""
+    network's generated steps, ``"callees"`` the kernels' callees of
+    ``_kernel.TYPED_AHEAD`` (``_kernel.type_callees``, which runs nothing)."""
     import numpy as np
 
     import navenv
@@ -70,15 +75,22 @@ def compile_part(part: str) -> None:
         with _generic_kernel():
             for channel in (None, "delay:0.01"):
                 navenv.simulate(_paper(), triggers.Event(0.4), np.zeros(4), 0.01, channel=channel)
-    elif part == "batch":
+    elif part in ("batch", "callees"):
+        from navenv import _build
         from navenv.simulator import advance, initial_state, set_trigger
 
         net, trig = _paper(), triggers.Event(0.4)
         unc = np.stack([net.sample_uncertainty(np.random.default_rng(0))] * 2)
         st = initial_state(net, np.zeros((2, 4, 1)), unc, trig.params(4).size)
         set_trigger(st, trig, 4)
-        with _generic_kernel():
-            advance(net, st, 2, 1e-3, trig, threads=2)  # threads: the same entry point
+        kernel = _build.compiled.advance_many
+        if part == "callees":  # the batch kernel's own arguments
+            _build.compiled.advance_many = _build.compiled.type_callees
+        try:
+            with _generic_kernel():
+                advance(net, st, 2, 1e-3, trig, threads=2)  # threads: the same entry point
+        finally:
+            _build.compiled.advance_many = kernel
     elif part == "env":
         # With the kernel stubbed out: the helpers' types do not depend on what it computes
         # (the env ignores what it returns), so they compile apart from it, side by side.
@@ -98,15 +110,20 @@ def compile_part(part: str) -> None:
 
 
 def part_is_cold(part: str) -> bool:
-    """Whether ``part`` would compile (its entry point, or its step, is not on disk)."""
+    """Whether ``part`` would compile (its entry point, its step or one of its callees is not
+    on disk)."""
     from navenv import _compile_notice
 
+    kernel, env = (pathlib.Path(__file__).with_name(name) for name in _compile_notice.COMPILED)
     try:
         if part in PATHS:
             return _compile_notice.path_is_cold(part)
+        if part == "callees":
+            from navenv._kernel import TYPED_AHEAD
+
+            return any(_compile_notice.is_cold(kernel, function=f) for f in TYPED_AHEAD)
         if part == "env":
-            source = pathlib.Path(__file__).with_name(_compile_notice.COMPILED[1])
-            return _compile_notice.is_cold(source, function="finish_step")
+            return _compile_notice.is_cold(env, function="finish_step")
         if part in ("one_step", "batch_step"):
             from navenv import _codegen
 
@@ -123,21 +140,24 @@ def _parts(paths) -> list[str]:
     return [part for part in PARTS if any(part in PATHS[p] for p in paths)]
 
 
-#: Each part's compile in CPU seconds, relative (2026-12-24): what :func:`schedule` balances.
-COST = {"one": 34.0, "batch": 34.0, "batch_step": 11.0, "env": 4.5, "one_step": 4.0}
+#: Each part's compile in CPU seconds, relative, where it runs beside the others (2026-12-24):
+#: what :func:`schedule` balances. A kernel whose callees were compiled ahead costs less.
+COST = {"batch": 39.0, "one": 21.0, "callees": 19.0, "batch_step": 11.0, "env": 4.5,
+        "one_step": 4.0}
 
 
 def schedule(parts: list[str], cores: int) -> list[list[str]]:
     """``parts`` in at most ``cores`` groups of about equal :data:`COST`, each group run in one
     process (the longest part first onto the least loaded group): more processes than cores
-    would each start Python and compile the helpers they share again."""
+    would each start Python and compile the helpers they share again. "callees" goes first in
+    its group: it is worth something only while a kernel in another group compiles."""
     groups: list[list[str]] = [[] for _ in range(min(cores, len(parts)))]
     load = [0.0] * len(groups)
     for part in sorted(parts, key=lambda p: -COST[p]):
         k = load.index(min(load))
         groups[k].append(part)
         load[k] += COST[part]
-    return groups
+    return [sorted(g, key=lambda p: p != "callees") for g in groups]
 
 
 def _cores() -> int:
@@ -169,11 +189,14 @@ class Compiling:
             self.kill()
             atexit.unregister(self.kill)
         for part in self.parts:
-            compile_part(part)  # loads what the processes cached (or compiles what failed)
+            if part != "callees":  # their kernels load with them
+                compile_part(part)  # loads what the processes cached (or compiles what failed)
 
 
 def _cold_parts(paths) -> list[str]:
-    return [p for p in _parts(paths) if part_is_cold(p)]
+    cold = [p for p in _parts(paths) if part_is_cold(p)]
+    # The callees ahead of a kernel, only where a kernel compiles.
+    return cold if any(k in cold for k in KERNELS) else [p for p in cold if p != "callees"]
 
 
 def _start(paths, cold: list[str]) -> Compiling:

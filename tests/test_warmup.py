@@ -46,20 +46,27 @@ def test_a_cold_cache_compiles_each_cold_part_in_a_process_of_its_own(monkeypatc
     done = []
     monkeypatch.setattr(_warmup, "compile_part", done.append)
     _warmup.compile_all()
-    # One process per core, balanced by the parts' costs.
-    assert [a[-1] for a in spawned] == [_code("one", "batch_step"),
-                                        _code("batch", "env", "one_step")]  # fmt: skip
-    assert done == list(_warmup.PARTS)  # then loaded here (or compiled, if a process failed)
+    # One process per core, balanced by the parts' costs; the callees ahead of the kernel of
+    # the other process.
+    assert [a[-1] for a in spawned] == [_code("batch", "batch_step"),
+                                        _code("callees", "one", "env", "one_step")]  # fmt: skip
+    # Then loaded here (or compiled, if a process failed); the callees come with the kernels.
+    assert done == [p for p in _warmup.PARTS if p != "callees"]
     # A command that runs the batched core alone compiles its parts, nothing of one copy.
     spawned.clear(), done.clear()
     _warmup.compile_all(paths=("batch",))
-    assert [a[-1] for a in spawned] == [_code("batch"), _code("batch_step", "env")]
+    assert [a[-1] for a in spawned] == [_code("batch"), _code("callees", "batch_step", "env")]
     assert done == ["batch", "batch_step", "env"]
     # Only the cold parts go to processes; a single cold part compiles here, as it would alone.
     spawned.clear(), done.clear()
     monkeypatch.setattr(_warmup, "part_is_cold", lambda part: part in ("one", "batch_step"))
     _warmup.compile_all()
     assert [a[-1] for a in spawned] == [_code("one"), _code("batch_step")]
+    # Cold callees under warm kernels: nothing to compile them ahead of.
+    spawned.clear(), done.clear()
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: part in ("callees", "env"))
+    _warmup.compile_all()
+    assert spawned == [] and "callees" not in done
     spawned.clear()
     _warmup.compile_all(paths=("one",))
     assert spawned == []
@@ -121,8 +128,9 @@ def test_precompile_runs_only_on_a_cold_path_with_cores_to_spare(monkeypatch):
 
 
 def test_the_schedule_balances_the_parts_over_the_cores():
-    assert _warmup.schedule(list(_warmup.PARTS), 4) == [["one"], ["batch"], ["batch_step"],
-                                                        ["env", "one_step"]]  # fmt: skip
+    assert _warmup.schedule(list(_warmup.PARTS), 4) == [["batch"], ["one"], ["callees"],
+                                                        ["batch_step", "env", "one_step"]]
+    assert _warmup.schedule(["env", "callees", "batch"], 1) == [["callees", "batch", "env"]]
     assert _warmup.schedule(["one_step", "batch_step", "batch"], 2) == [["batch"],
                                                                         ["batch_step",
                                                                          "one_step"]]  # fmt: skip
@@ -194,3 +202,20 @@ def test_the_parts_run_in_a_fresh_process_and_leave_the_cache_warm():
 def test_an_unknown_part_is_refused():
     with pytest.raises(ValueError, match="part"):
         _warmup.compile_part("gpu")
+
+
+def test_the_callees_compiled_ahead_are_the_kernels_own():
+    # type_callees mirrors the kernel's calls by hand: a call whose argument types differ from
+    # the kernel's compiles a second signature (and the kernel still compiles its own). In a
+    # fresh process, after both kernels are cached: the probe types each callee, and finds it.
+    code = ("from navenv import _kernel as K; from navenv._warmup import compile_part; "
+            "compile_part('batch'); compile_part('one'); compile_part('callees'); "
+            "print([(len(getattr(K, f).signatures), "
+            "len(getattr(K, f)._cache._cache_file._load_index())) for f in K.TYPED_AHEAD])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    counts = eval(out.stdout.strip().splitlines()[-1])
+    from navenv._kernel import TYPED_AHEAD
+
+    assert counts == [(1, 1)] * len(TYPED_AHEAD), dict(zip(TYPED_AHEAD, counts, strict=True))
