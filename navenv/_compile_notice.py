@@ -112,6 +112,10 @@ def announce(path: str | None = None) -> None:
 
     ``path`` (a key of :data:`ENTRY_POINTS`: what is about to run): when the import found the
     cache warm, the first use of a path whose entry point is not cached says so, once."""
+    if path is not None:
+        from navenv import _warmup
+
+        _warmup.join_pending()  # a compile started side by side (``_warmup.command``)
     if "import" not in _checked:
         _checked.add("import")
         msg = cold_message_or_none()

@@ -10,10 +10,11 @@ through its address). A sixth, "callees", compiles some of the kernels' callees 
 (``_kernel.type_callees``), for a kernel compiling in another process. On a
 cold cache with more than one core the cold parts compile in processes side by side, one per
 core (:func:`schedule`); this process then loads them from the disk cache. A command that runs
-one path only asks for that path (the main job: the batch alone). Numba writes each cache file
-to a temporary name and renames it, so two processes that compile a shared helper both write a
-whole file (numba's docs, "Cache Sharing"). A part that fails in its process is compiled here,
-as without the processes.
+one path only asks for that path (the main job: the batch alone). A tool that calls
+:func:`command` first goes on while the compile runs; its first simulate or core joins it.
+Numba writes each cache file to a temporary name and renames it, so two processes that compile
+a shared helper both write a whole file (numba's docs, "Cache Sharing"). A part that fails in
+its process is compiled here, as without the processes.
 """
 
 from __future__ import annotations
@@ -140,10 +141,13 @@ def _parts(paths) -> list[str]:
     return [part for part in PARTS if any(part in PATHS[p] for p in paths)]
 
 
-#: Each part's compile in CPU seconds, relative, where it runs beside the others (2026-12-24):
-#: what :func:`schedule` balances. A kernel whose callees were compiled ahead costs less.
-COST = {"batch": 39.0, "one": 21.0, "callees": 19.0, "batch_step": 11.0, "env": 4.5,
+#: Each part's compile in CPU seconds, relative, with the callees compiled ahead beside it
+#: (2026-12-24): what :func:`schedule` balances.
+COST = {"batch": 39.0, "one": 34.0, "callees": 19.0, "batch_step": 11.0, "env": 4.5,
         "one_step": 4.0}
+#: What the one-copy kernel saves beside the batch kernel: the callees both compile and the
+#: batch kernel reaches first (``_send``, the stateful rules, ``_locate_and_step``).
+SHARED = 13.0
 
 
 def schedule(parts: list[str], cores: int) -> list[list[str]]:
@@ -151,12 +155,13 @@ def schedule(parts: list[str], cores: int) -> list[list[str]]:
     process (the longest part first onto the least loaded group): more processes than cores
     would each start Python and compile the helpers they share again. "callees" goes first in
     its group: it is worth something only while a kernel in another group compiles."""
+    cost = {p: COST[p] - (SHARED if p == "one" and "batch" in parts else 0.0) for p in parts}
     groups: list[list[str]] = [[] for _ in range(min(cores, len(parts)))]
     load = [0.0] * len(groups)
-    for part in sorted(parts, key=lambda p: -COST[p]):
+    for part in sorted(parts, key=lambda p: -cost[p]):
         k = load.index(min(load))
         groups[k].append(part)
-        load[k] += COST[part]
+        load[k] += cost[part]
     return [sorted(g, key=lambda p: p != "callees") for g in groups]
 
 
@@ -166,15 +171,21 @@ def _cores() -> int:
     return os.cpu_count() or 1
 
 
+#: Compiles started and not joined yet: the process's first simulate or core joins them
+#: (``_compile_notice.announce``), rather than compile the same kernels beside them.
+_PENDING: list = []
+
+
 class Compiling:
     """Parts compiling in processes (:func:`start`); :meth:`join` waits for them and loads
     every part here."""
 
     def __init__(self, parts: list[str], procs: list) -> None:
-        self.parts, self.procs = parts, procs
+        self.parts, self.procs, self.pid = parts, procs, os.getpid()
         # Interrupted before join (Ctrl-C while the caller does other work): no compile goes
         # on behind the user's back.
         atexit.register(self.kill)
+        _PENDING.append(self)
 
     def kill(self) -> None:
         for p in self.procs:
@@ -188,9 +199,21 @@ class Compiling:
         finally:
             self.kill()
             atexit.unregister(self.kill)
+            if self in _PENDING:  # before the loads below, which run the kernels
+                _PENDING.remove(self)
         for part in self.parts:
             if part != "callees":  # their kernels load with them
                 compile_part(part)  # loads what the processes cached (or compiles what failed)
+
+
+def join_pending() -> None:
+    """Join the compiles this process started (:func:`start`) and did not join: called at the
+    first simulate or core of a path. A forked child drops its parent's."""
+    while _PENDING:
+        if _PENDING[0].pid != os.getpid():
+            _PENDING.clear()
+        else:
+            _PENDING[0].join()
 
 
 def _cold_parts(paths) -> list[str]:
@@ -224,6 +247,17 @@ def start_precompile(paths=tuple(PATHS)) -> Compiling | None:
     first used; None on a warm cache (nothing to do)."""
     cold = _cold_parts(paths) if _cores() > 1 else []
     return _start(paths, cold) if cold else None
+
+
+def command(paths=tuple(PATHS)) -> None:
+    """What a command-line tool runs first: the library's log lines on stderr (the one-off
+    compile notice among them) and :func:`start_precompile` of the paths it runs. Its first
+    simulate or core joins the compile; arguments refused before that exit at once, and the
+    exit stops the compile."""
+    from navenv import log_to_stderr
+
+    log_to_stderr()
+    start_precompile(paths)
 
 
 def precompile(paths=tuple(PATHS)) -> bool:

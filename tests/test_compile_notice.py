@@ -112,7 +112,8 @@ def test_a_path_whose_entry_point_is_not_cached_says_so_at_its_first_use(tmp_pat
 
 def test_every_command_of_train_and_benchmarks_attaches_the_notice():
     """A command run as ``python -m train.X`` shows the one-off compile notice: its
-    ``__main__`` block (or the ``main`` it calls) attaches the library's log handler."""
+    ``__main__`` block (or the ``main`` it calls) attaches the library's log handler, itself or
+    through ``navenv._warmup.command``."""
     import re
     from pathlib import Path
 
@@ -123,6 +124,6 @@ def test_every_command_of_train_and_benchmarks_attaches_the_notice():
     for path in sorted(p for p in paths if p.name != "ab.py"):
         text = path.read_text()
         runs = re.search(r'^if __name__ == "__main__":', text, flags=re.M)
-        if runs and "log_to_stderr()" not in text:
+        if runs and "log_to_stderr()" not in text and "_warmup import command" not in text:
             silent.append(str(path.relative_to(repo)))
     assert not silent, f"commands that would compile in silence: {silent}"

@@ -131,6 +131,9 @@ def test_the_schedule_balances_the_parts_over_the_cores():
     assert _warmup.schedule(list(_warmup.PARTS), 4) == [["batch"], ["one"], ["callees"],
                                                         ["batch_step", "env", "one_step"]]
     assert _warmup.schedule(["env", "callees", "batch"], 1) == [["callees", "batch", "env"]]
+    # Alone, the one-copy kernel compiles the callees the batch kernel would have shared.
+    assert _warmup.schedule(["callees", "one", "one_step", "env"], 2) == [
+        ["one"], ["callees", "env", "one_step"]]
     assert _warmup.schedule(["one_step", "batch_step", "batch"], 2) == [["batch"],
                                                                         ["batch_step",
                                                                          "one_step"]]  # fmt: skip
@@ -219,3 +222,43 @@ def test_the_callees_compiled_ahead_are_the_kernels_own():
     from navenv._kernel import TYPED_AHEAD
 
     assert counts == [(1, 1)] * len(TYPED_AHEAD), dict(zip(TYPED_AHEAD, counts, strict=True))
+
+
+def test_a_compile_left_pending_is_joined_at_the_first_core_or_simulate(monkeypatch):
+    # A tool starts the compile (``_warmup.command``) and goes on; its first core must wait for
+    # it and load, not compile the same kernels beside it.
+    spawned = _Spawned()
+    monkeypatch.setattr(_warmup.subprocess, "Popen", spawned)
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: True)
+    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
+    done = []
+    monkeypatch.setattr(_warmup, "compile_part", done.append)
+    assert _warmup.start_precompile(paths=("batch",)) is not None and done == []
+    navenv.ncs_v0.batched_env(2, max_cycles=2)
+    assert done == ["batch", "batch_step", "env"] and _warmup._PENDING == []
+    done.clear()
+    _warmup.start_precompile(paths=("one",))
+    navenv.simulate(navenv.scenarios.paper(), navenv.triggers.Event(0.4), [0.0] * 4, 0.01)
+    assert done == ["one", "one_step", "env"] and _warmup._PENDING == []
+    # A forked child does not wait for its parent's processes.
+    done.clear()
+    _warmup.start_precompile(paths=("one",))
+    monkeypatch.setattr(_warmup._PENDING[0], "pid", -1)
+    _warmup.join_pending()
+    assert done == [] and _warmup._PENDING == []
+
+
+@pytest.mark.parametrize("module, paths", [("navenv.reproduce", ("one",)),
+                                           ("train.evaluate", ("batch",))])  # fmt: skip
+def test_the_tools_start_compiling_the_paths_they_run_at_once(module, paths, monkeypatch):
+    import runpy
+    import warnings
+
+    started = []
+    monkeypatch.setattr(_warmup, "start_precompile", started.append)
+    monkeypatch.setattr(navenv, "log_to_stderr", lambda: None)
+    monkeypatch.setattr(sys, "argv", [module, "--help"])
+    with warnings.catch_warnings(), pytest.raises(SystemExit) as exit_:
+        warnings.simplefilter("ignore", RuntimeWarning)  # the module was imported before
+        runpy.run_module(module, run_name="__main__")
+    assert exit_.value.code == 0 and started == [paths]
