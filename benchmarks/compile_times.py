@@ -9,6 +9,8 @@ It records numba's own ``numba:compile`` events (``numba.core.event``) while it 
 first ``python -m train`` runs (an env step of the batched core, a simulate call, the
 generated step of the paper scenario) and prints each compiled function's own time (its
 nested compiles excluded), its signature count and the total, with the process CPU time.
+``--timeline`` adds each compile's span, in start order under its caller: when a caller's
+typing reached which callee, and how long its own lowering took after the last one.
 """
 
 from __future__ import annotations
@@ -48,36 +50,48 @@ def _differing(sigs: list[list[str]]) -> dict[int, list[str]]:
             if len({s[k] for s in sigs if k < len(s)}) > 1}  # fmt: skip
 
 
+def _spans(buffer) -> tuple[dict, dict, dict, list[dict]]:
+    """Numba's compile events (``(timestamp, event)`` pairs, a caller's span enclosing its
+    callees') as each function's own time (its span less its children's), its compile count,
+    its signatures, and every span in start order: function, depth, start and end in seconds
+    from the first event."""
+    own: dict[str, float] = defaultdict(float)
+    count: dict[str, int] = defaultdict(int)
+    sigs: dict[str, list] = defaultdict(list)
+    spans: list[dict] = []
+    stack: list[list] = []
+    t0 = buffer[0][0] if buffer else 0.0
+    for ts, ev in buffer:
+        name = str(ev.data["dispatcher"].py_func.__qualname__)
+        if ev.is_start:
+            sigs[name].append([str(a) for a in ev.data.get("args", ())])
+            spans.append({"function": name, "depth": len(stack), "start_s": ts - t0})
+            stack.append([name, ts, 0.0, spans[-1]])
+        else:
+            nm, start, child, span = stack.pop()
+            own[nm] += ts - start - child
+            count[nm] += 1
+            span["end_s"] = ts - t0
+            if stack:
+                stack[-1][2] += ts - start
+    return own, count, sigs, spans
+
+
 def profile(what: str = "env") -> dict:
-    """Compile what ``what`` needs and return per-function own times (seconds)."""
+    """Compile what ``what`` needs and return per-function own times (seconds) and the spans
+    of the compiles (``_spans``)."""
     from numba.core import event
 
     cpu0, wall0 = time.process_time(), time.perf_counter()
     with event.install_recorder("numba:compile") as rec:
         _first_run(what)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-    # Events nest (a caller's compile contains its callees'): own time = span minus children.
-    own: dict[str, float] = defaultdict(float)
-    count: dict[str, int] = defaultdict(int)
-    sigs: dict[str, list] = defaultdict(list)
-    stack: list[list] = []
-    for ts, ev in rec.buffer:
-        name = str(ev.data["dispatcher"].py_func.__qualname__)
-        if ev.is_start:
-            sigs[name].append([str(a) for a in ev.data.get("args", ())])
-            stack.append([name, ts, 0.0])
-        else:
-            nm, t0, child = stack.pop()
-            span = ts - t0
-            own[nm] += span - child
-            count[nm] += 1
-            if stack:
-                stack[-1][2] += span
+    own, count, sigs, spans = _spans(rec.buffer)
     rows = sorted(({"function": k, "own_s": v, "signatures": count[k],
                    "differing_arguments": _differing(sigs[k])} for k, v in own.items()),
                   key=lambda r: -r["own_s"])  # fmt: skip
     return {"what": what, "wall_s": wall, "cpu_s": cpu, "compile_s": sum(own.values()),
-            "functions": rows}  # fmt: skip
+            "functions": rows, "spans": spans}  # fmt: skip
 
 
 def main(argv=None) -> dict:
@@ -88,6 +102,10 @@ def main(argv=None) -> dict:
                          "whole warm-up (env)")  # fmt: skip
     ap.add_argument("--top", type=int, default=25, help="rows printed (25)")
     ap.add_argument("--json", metavar="PATH", help="write every row as JSON")
+    ap.add_argument("--timeline", type=float, nargs="?", const=0.3, metavar="S",
+                    help="also print, in start order, each compile that took S seconds or more "
+                         "(0.3), indented under its caller: what a caller's typing reached "
+                         "when")  # fmt: skip
     args = ap.parse_args(argv)
     out = profile(args.what)
     print(f"{args.what}: {out['wall_s']:.1f} s wall, {out['cpu_s']:.1f} s CPU, of which numba "
@@ -97,6 +115,12 @@ def main(argv=None) -> dict:
         print(f"{r['own_s']:8.2f}  {r['signatures']:4d}  {r['function']}")
         for k, types in r["differing_arguments"].items():
             print(f"{'':16}argument {k}: " + " | ".join(t[:70] for t in types))
+    if args.timeline is not None:
+        print(f"{'from s':>8}  {'to s':>7}  function")
+        for sp in out["spans"]:
+            if sp["end_s"] - sp["start_s"] >= args.timeline:
+                print(f"{sp['start_s']:8.2f}  {sp['end_s']:7.2f}  {'  ' * sp['depth']}"
+                      f"{sp['function']}")  # fmt: skip
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=1)

@@ -77,3 +77,23 @@ def test_shared_cores_benchmark_times_both_and_finds_the_same_numbers(capsys):
     assert out["bit_identical"] and out["policies"] > 100
     assert len(out["seconds"][False]) == len(out["seconds"][True]) == 1
     assert "the same bit for bit" in capsys.readouterr().out
+
+
+def test_compile_times_splits_nested_compiles_into_own_time_and_spans():
+    from types import SimpleNamespace
+
+    from benchmarks.compile_times import _spans
+
+    def ev(name, start):
+        fn = SimpleNamespace(py_func=SimpleNamespace(__qualname__=name))
+        return SimpleNamespace(is_start=start, data={"dispatcher": fn, "args": ("int64",)})
+
+    # kernel [0, 10] calls a [1, 3] and then b [4, 8], which calls c [5, 6].
+    buffer = [(100.0, ev("kernel", True)), (101.0, ev("a", True)), (103.0, ev("a", False)),
+              (104.0, ev("b", True)), (105.0, ev("c", True)), (106.0, ev("c", False)),
+              (108.0, ev("b", False)), (110.0, ev("kernel", False))]  # fmt: skip
+    own, count, sigs, spans = _spans(buffer)
+    assert own == {"kernel": 4.0, "a": 2.0, "b": 3.0, "c": 1.0}
+    assert count == {"kernel": 1, "a": 1, "b": 1, "c": 1} and sigs["c"] == [["int64"]]
+    assert [(s["function"], s["depth"], s["start_s"], s["end_s"]) for s in spans] == [
+        ("kernel", 0, 0.0, 10.0), ("a", 1, 1.0, 3.0), ("b", 1, 4.0, 8.0), ("c", 2, 5.0, 6.0)]
