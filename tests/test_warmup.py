@@ -248,8 +248,10 @@ def test_a_compile_left_pending_is_joined_at_the_first_core_or_simulate(monkeypa
     assert done == [] and _warmup._PENDING == []
 
 
-@pytest.mark.parametrize("module, paths", [("navenv.reproduce", ("one",)),
-                                           ("train.evaluate", ("batch",))])  # fmt: skip
+@pytest.mark.parametrize("module, paths", [
+    ("navenv.reproduce", ("one",)),
+    *((f"train.{m}", ("batch",))
+      for m in ("evaluate", "es", "ppo", "planner", "conditioned", "behaviour", "imitate"))])
 def test_the_tools_start_compiling_the_paths_they_run_at_once(module, paths, monkeypatch):
     import runpy
     import warnings

@@ -361,7 +361,7 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    from navenv import log_to_stderr
+    from navenv._warmup import command
 
-    log_to_stderr()
+    command(("batch",))  # the compile notice and a cold cache's compile side by side
     main()

@@ -570,7 +570,7 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    from navenv import log_to_stderr
+    from navenv._warmup import command
 
-    log_to_stderr()  # the one-off compile notice, and the library's log lines
+    command(("batch",))  # the compile notice and a cold cache's compile side by side
     main()
