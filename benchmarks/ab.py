@@ -19,8 +19,8 @@ hits both sides. Printed: every pair and the median of each side.
   --what all``'s measurement) with empty numba and step caches, in seconds of CPU;
 - ``--first-run``: the README's first run with empty numba and step caches and then warm
   (``python -m train --trainer ppo --timesteps 20000 --episodes 10``), and the tests' warm-up
-  (``python -m navenv._warmup``) with empty caches of its own, in seconds of wall and of CPU
-  (the commands' and their compile processes');
+  (``python -m navenv._warmup``) and ``python -m navenv.reproduce``, each with empty caches of
+  its own, in seconds of wall and of CPU (the commands' and their compile processes');
 - ``--threads``: small calls with threads, what an env step of B copies runs (50 substeps,
   B = 16 to 1024, one and two threads), in copy-substeps/s;
 - ``--digests``: sha256 of results (``simulate`` with the event and the dynamic rule, batched
@@ -261,9 +261,11 @@ with tempfile.TemporaryDirectory() as tmp:
            "--episodes", "10", "--out", os.path.join(tmp, "main")]
     for key in ("empty caches", "warm"):
         out[f"main job, {key} (s)"], out[f"main job, {key} (s of CPU)"] = timed(job)
-    out["warm-up, empty caches (s)"], out["warm-up, empty caches (s of CPU)"] = timed(
-        [sys.executable, "-m", "navenv._warmup"], NUMBA_CACHE_DIR=os.path.join(tmp, "nb"),
-        NAVENV_CACHE_DIR=os.path.join(tmp, "nv"))
+    for key, cmd in (("warm-up", ["navenv._warmup"]),
+                     ("reproduce", ["navenv.reproduce", "--out", os.path.join(tmp, "paper")])):
+        out[f"{key}, empty caches (s)"], out[f"{key}, empty caches (s of CPU)"] = timed(
+            [sys.executable, "-m", *cmd], NUMBA_CACHE_DIR=os.path.join(tmp, key, "nb"),
+            NAVENV_CACHE_DIR=os.path.join(tmp, key, "nv"))
 print(json.dumps(out))
 """
 

@@ -30,11 +30,8 @@ import time
 
 #: The parts of the compile: five that share no entry point, and "callees".
 PARTS = ("callees", "one", "one_step", "batch", "batch_step", "env")
-#: The parts each path needs.
-PATHS = {"one": ("callees", "one", "one_step", "env"),
-         "batch": ("callees", "batch", "batch_step", "env")}
-#: The parts whose entry point's typing compiles the callees of ``_kernel.TYPED_AHEAD``.
-KERNELS = ("one", "batch")
+#: The parts each path needs ("callees" comes with a cold kernel: :func:`_cold_parts`).
+PATHS = {"one": ("one", "one_step", "env"), "batch": ("batch", "batch_step", "env")}
 
 
 @contextlib.contextmanager
@@ -202,8 +199,7 @@ class Compiling:
             if self in _PENDING:  # before the loads below, which run the kernels
                 _PENDING.remove(self)
         for part in self.parts:
-            if part != "callees":  # their kernels load with them
-                compile_part(part)  # loads what the processes cached (or compiles what failed)
+            compile_part(part)  # loads what the processes cached (or compiles what failed)
 
 
 def join_pending() -> None:
@@ -218,8 +214,10 @@ def join_pending() -> None:
 
 def _cold_parts(paths) -> list[str]:
     cold = [p for p in _parts(paths) if part_is_cold(p)]
-    # The callees ahead of a kernel, only where a kernel compiles.
-    return cold if any(k in cold for k in KERNELS) else [p for p in cold if p != "callees"]
+    # The callees ahead of a kernel, where a kernel compiles (its load brings them along).
+    if any(p in PATHS for p in cold) and part_is_cold("callees"):
+        cold.insert(0, "callees")
+    return cold
 
 
 def _start(paths, cold: list[str]) -> Compiling:

@@ -29,6 +29,18 @@ def _code(*parts: str) -> str:
                                                                    for p in parts)
 
 
+@pytest.fixture
+def cold_on_two_cores(monkeypatch):
+    """Every part cold, two cores, no process started for real: (the processes' command lines,
+    the parts loaded here)."""
+    spawned, done = _Spawned(), []
+    monkeypatch.setattr(_warmup.subprocess, "Popen", spawned)
+    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: True)
+    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
+    monkeypatch.setattr(_warmup, "compile_part", done.append)
+    return spawned, done
+
+
 def test_a_warm_cache_compiles_in_this_process_only(monkeypatch):
     spawned = _Spawned()
     monkeypatch.setattr(_warmup.subprocess, "Popen", spawned)
@@ -38,13 +50,9 @@ def test_a_warm_cache_compiles_in_this_process_only(monkeypatch):
     assert spawned == []
 
 
-def test_a_cold_cache_compiles_each_cold_part_in_a_process_of_its_own(monkeypatch):
-    spawned = _Spawned()
-    monkeypatch.setattr(_warmup.subprocess, "Popen", spawned)
-    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: True)
-    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
-    done = []
-    monkeypatch.setattr(_warmup, "compile_part", done.append)
+def test_a_cold_cache_compiles_each_cold_part_in_a_process_of_its_own(cold_on_two_cores,
+                                                                       monkeypatch):
+    spawned, done = cold_on_two_cores
     _warmup.compile_all()
     # One process per core, balanced by the parts' costs; the callees ahead of the kernel of
     # the other process.
@@ -224,15 +232,11 @@ def test_the_callees_compiled_ahead_are_the_kernels_own():
     assert counts == [(1, 1)] * len(TYPED_AHEAD), dict(zip(TYPED_AHEAD, counts, strict=True))
 
 
-def test_a_compile_left_pending_is_joined_at_the_first_core_or_simulate(monkeypatch):
+def test_a_compile_left_pending_is_joined_at_the_first_core_or_simulate(cold_on_two_cores,
+                                                                         monkeypatch):
     # A tool starts the compile (``_warmup.command``) and goes on; its first core must wait for
     # it and load, not compile the same kernels beside it.
-    spawned = _Spawned()
-    monkeypatch.setattr(_warmup.subprocess, "Popen", spawned)
-    monkeypatch.setattr(_warmup, "part_is_cold", lambda part: True)
-    monkeypatch.setattr(_warmup, "_cores", lambda: 2)
-    done = []
-    monkeypatch.setattr(_warmup, "compile_part", done.append)
+    _, done = cold_on_two_cores
     assert _warmup.start_precompile(paths=("batch",)) is not None and done == []
     navenv.ncs_v0.batched_env(2, max_cycles=2)
     assert done == ["batch", "batch_step", "env"] and _warmup._PENDING == []
