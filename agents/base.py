@@ -270,8 +270,9 @@ class NativeBase:
     natively between decisions (broadcast mode with ``trigger=base``): the rollout planner and
     the imitated planner."""
 
-    def native_env_kwargs(self) -> dict:
-        """The env settings under which the base trigger runs natively."""
+    def native_env_kwargs(self, env_kwargs=None) -> dict:
+        """The env settings under which the base trigger runs natively (``env_kwargs``, the
+        env's other settings, do not change them)."""
         return {"action_mode": "broadcast", "trigger": self.base}
 
     def mode_of(self, binding: Binding) -> str:

@@ -104,8 +104,9 @@ class TriggerPolicy(Policy):
                     "threshold-mode action")  # fmt: skip
         return ""
 
-    def native_env_kwargs(self) -> dict:
-        """The env settings under which this rule runs natively (see the module docstring)."""
+    def native_env_kwargs(self, env_kwargs=None) -> dict:
+        """The env settings under which this rule runs natively (see the module docstring);
+        ``env_kwargs``, the env's other settings, do not change them."""
         return {"action_mode": "broadcast", "trigger": self.trigger}
 
     def mode_of(self, binding: Binding) -> str:

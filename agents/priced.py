@@ -29,6 +29,10 @@ from navenv.errors import InvalidArgumentError
 
 __all__ = ["PricedRule", "parse_priced"]
 
+#: Trigger kinds without a threshold-mode form that a native residual scales
+#: (``agents.torch_policy.LEVEL_PARAMS``): anchors of a ``train.es --native`` base only.
+NATIVE_ONLY = ("Dynamic",)
+
 
 class PricedRule(Policy):
     """Threshold-mode rules ``rules`` at increasing prices ``prices`` (see the module
@@ -51,12 +55,16 @@ class PricedRule(Policy):
                 f"priced: prices must be positive and increasing, got {prices}"
             )
         for r in rules:
-            if not isinstance(r, TriggerPolicy) or "threshold" not in r.modes:
+            if not isinstance(r, TriggerPolicy) or not (
+                    "threshold" in r.modes or type(r.trigger).__name__ in NATIVE_ONLY):
                 raise InvalidArgumentError(
                     f"priced: {r.name!r} has no threshold-mode rule; use event, decaying, state "
-                    "or combined"
+                    "or combined (or dynamic, in the base of train.es --native only)"
                 )
         self.prices, self.rules = prices, list(rules)
+        #: Anchors without a threshold-mode form (the dynamic rule) make a base that only a
+        #: native residual runs (``agents.torch_policy.NativeResidual``).
+        self.thresholds_held = all("threshold" in r.modes for r in self.rules)
         self._log_prices = np.log(prices)
         self.name = "priced:" + ";".join(f"{c:.6g}={r.name}" for c, r in zip(prices, rules,
                                                                               strict=True))
@@ -70,6 +78,13 @@ class PricedRule(Policy):
 
     def bind(self, env) -> PricedRule:
         """Bind to ``env`` and bind every anchor's rule to it; returns ``self``."""
+        if not self.thresholds_held:
+            held = [r.name.split(":")[0] for r in self.rules if "threshold" not in r.modes]
+            raise PolicyModeError(
+                f"policy {self.name[:60]!r}...: its {', '.join(sorted(set(held)))} anchors "
+                "have no threshold-mode form; such a rule is the base of a native residual "
+                "(train.es --native --base ...), not a policy"
+            )
         super().bind(env)
         for r in self.rules:
             r.bind(env)

@@ -10,6 +10,7 @@ The network is defined here, once, and the trainer builds the same module.
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -18,8 +19,8 @@ import numpy as np
 from agents.base import Binding, NativeBase, Policy, PolicyModeError, core_of
 from navenv.errors import InvalidArgumentError
 
-__all__ = ["FORMAT", "LEVEL_PARAMS", "NativeResidual", "Residual", "TorchPolicy", "build_actor",
-           "forced", "normalise"]
+__all__ = ["FORMAT", "LEVEL_PARAMS", "KindBands", "NativeResidual", "Residual", "TorchPolicy",
+           "build_actor", "forced", "native_residual", "normalise"]
 
 FORMAT = 1
 #: Normalised observations are clipped to this magnitude (as SB3's VecNormalize does).
@@ -142,9 +143,18 @@ class NativeResidual:
         self.layout = core.layout
         self.core = core
 
-    def env_kwargs(self) -> dict:
-        """The env settings under which the base rule runs natively."""
+    def env_kwargs(self, env_kwargs=None) -> dict:
+        """The env settings under which the base rule runs natively (``env_kwargs``, the rest
+        of the env's settings, matter only to :class:`KindBands`)."""
         return {"action_mode": "broadcast", "trigger": self.trigger}
+
+    def select(self, env) -> NativeResidual:
+        """The residual that acts in ``env``: this one (:class:`KindBands` picks a band)."""
+        return self
+
+    def select_for(self, env_kwargs) -> NativeResidual:
+        """The residual that acts in an env made with ``env_kwargs``: this one."""
+        return self
 
     def base_rows(self, obs: np.ndarray) -> np.ndarray:
         """The base rule's parameters (1 or B, N, k) for observations ``obs`` (B, N, D): a
@@ -171,6 +181,110 @@ class NativeResidual:
         f = np.exp(self.scale * np.asarray(a, dtype=np.float64))[..., None]
         self.core.set_trigger_params(rows * f ** self.power, keep_state=True)
         return np.zeros(np.shape(a), dtype=np.int64)
+
+
+def native_residual(base: str, scale: float):
+    """:class:`NativeResidual` on ``base``, or :class:`KindBands` when ``base`` is a ``priced:``
+    rule whose anchors are of more than one trigger kind."""
+    from agents.priced import PricedRule
+    from agents.spec import make_policy
+
+    pol = make_policy(base.split("@")[0])
+    if isinstance(pol, PricedRule) and len({type(r.trigger) for r in pol.rules}) > 1:
+        return KindBands(pol, scale)
+    return NativeResidual(base, scale)
+
+
+class KindBands:
+    """A native residual whose ``priced:`` base changes trigger kind with the price, for
+    example Yi et al.'s dynamic rule at high prices and ``combined`` at low ones (the tuned
+    envelope's own shapes: no one native family is on it at every rate).
+
+    A core runs one trigger kind, so the anchors are split into *bands*, runs of adjacent
+    anchors of one kind, each a :class:`NativeResidual` of its own. A band reaches from the
+    geometric mean of its first anchor's price and the previous band's last one to the same
+    point at its other end. An env runs one band: its price, or its whole price range
+    ``comm_cost=(lo, hi)``, must lie in one (``train.es`` runs one core per band, each
+    drawing its copies' prices in that band, :meth:`split`). Inside a band its anchors are
+    interpolated as :class:`NativeResidual` does; beyond its outermost anchors it holds them.
+    """
+
+    def __init__(self, priced, scale: float) -> None:
+        from agents.priced import PricedRule
+
+        self.name, self.scale = priced.name, float(scale)
+        runs = []
+        for c, r in zip(priced.prices, priced.rules, strict=True):
+            if runs and type(runs[-1][1][-1].trigger) is type(r.trigger):
+                runs[-1][0].append(c)
+                runs[-1][1].append(r)
+            else:
+                runs.append(([c], [r]))
+        self.bands = [NativeResidual(PricedRule(cs, rs).name, scale) for cs, rs in runs]
+        self.edges = np.array([math.sqrt(a[0][-1] * b[0][0]) for a, b in itertools.pairwise(runs)])
+        self.active = self.bands[0]
+
+    @property
+    def trigger(self):
+        """The base trigger of the band last selected (the first before any)."""
+        return self.active.trigger
+
+    def band_of(self, price: float) -> int:
+        """The index of the band that holds ``price``."""
+        return int(np.searchsorted(self.edges, float(price), side="right"))
+
+    def _band_for(self, lo: float, hi: float) -> NativeResidual:
+        j = self.band_of(lo)
+        if self.band_of(hi) != j and not math.isclose(hi, self.edges[j]):
+            shown = f"{lo:.6g}" if lo == hi else f"({lo:.6g}, {hi:.6g})"
+            raise InvalidArgumentError(
+                f"native residual {self.name[:60]!r}...: its base runs a different trigger "
+                f"kind on each side of the prices {', '.join(f'{e:.6g}' for e in self.edges)}, "
+                f"and one env runs one kind; give comm_cost within one band, not {shown} "
+                "(train.es runs one core per band)"
+            )
+        return self.bands[j]
+
+    def select_for(self, env_kwargs) -> NativeResidual:
+        """The band of ``env_kwargs["comm_cost"]`` (a price or a pair (lo, hi); the env's
+        default price without it)."""
+        from navenv.env_core import DEFAULT_COMM_COST
+
+        c = np.atleast_1d(np.asarray((env_kwargs or {}).get("comm_cost", DEFAULT_COMM_COST),
+                                     dtype=np.float64))  # fmt: skip
+        return self._band_for(float(c[0]), float(c[-1]))
+
+    def env_kwargs(self, env_kwargs=None) -> dict:
+        """The settings under which the band of ``env_kwargs``' price runs natively."""
+        return self.select_for(env_kwargs).env_kwargs()
+
+    def select(self, env) -> NativeResidual:
+        """Make the band of ``env``'s price (or price range) the active one; returns it."""
+        cfg = core_of(env).cfg
+        lo, hi = cfg.comm_cost_range or (cfg.comm_cost, cfg.comm_cost)
+        self.active = self._band_for(lo, hi)
+        return self.active
+
+    def bind(self, env) -> None:
+        """Bind the band of ``env``'s price to ``env``."""
+        self.select(env).bind(env)
+
+    def apply(self, a: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """:meth:`NativeResidual.apply` of the band bound last."""
+        return self.active.apply(a, obs)
+
+    def split(self, lo: float, hi: float) -> list[tuple[NativeResidual, tuple, float]]:
+        """The bands that the prices ``[lo, hi]`` cross: ``(band, (lo_j, hi_j), share)``, the
+        part of the range in the band and its share of ``log(hi / lo)``. Prices drawn
+        log-uniformly in each part, each part's share of the episodes, are drawn
+        log-uniformly in ``[lo, hi]`` (stratified)."""
+        bounds = np.concatenate([[0.0], self.edges, [math.inf]])
+        out = []
+        for j, band in enumerate(self.bands):
+            a, b = max(lo, bounds[j]), min(hi, bounds[j + 1])
+            if b > a:
+                out.append((band, (a, b), math.log(b / a) / math.log(hi / lo)))
+        return out
 
 
 #: How far the learned force correction can move the base decision (+-1): past it, the
@@ -348,13 +462,19 @@ class NativeResidualPolicy(NativeBase, TorchPolicy):
     def __init__(self, checkpoint: dict, **kw) -> None:
         super().__init__(checkpoint, **kw)
         res = checkpoint["native_residual"]
-        self.native_residual = NativeResidual(res["base"], res["scale"])
+        self.native_residual = native_residual(res["base"], res["scale"])
         self.base = self.native_residual.trigger
         self.modes = ("native",)
         self.preferred_mode = "native"
 
+    def native_env_kwargs(self, env_kwargs=None) -> dict:
+        """The env settings under which the base rule runs natively (for a base of several
+        kinds, :class:`KindBands`, the band of ``env_kwargs``' price)."""
+        return self.native_residual.env_kwargs(env_kwargs)
+
     def bind(self, env):
         """Bind to ``env``, which runs the base rule natively; returns ``self``."""
+        self.base = self.native_residual.select(env).trigger
         Policy.bind(self, env)
         self.native_residual.bind(env)
         return self

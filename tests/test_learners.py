@@ -260,3 +260,85 @@ def test_a_native_residual_on_the_dynamic_rule_keeps_its_internal_variable(monke
     monkeypatch.setattr(NCSCore, "set_trigger_params",
                         lambda self, p, keep_state=False: set_params(self, p))
     assert not np.array_equal(run(zero_residual(res))[0], rule[0])
+
+
+MIXED = "priced:0.125=combined:0.01,0.2,0.4,0.04;1=dynamic:0.03,0.3,1.0,1.2,0.4,0.05"
+
+
+def test_a_base_of_two_kinds_runs_one_kind_per_env_and_refuses_a_price_range_across():
+    # Each band is its anchor's rule natively, bit for bit; a price range across the edge
+    # would need two trigger kinds in one core.
+    from agents.torch_policy import KindBands, native_residual
+    from navenv.env_core import NCSCore
+    from navenv.errors import InvalidArgumentError
+    from train.evaluate import run_episodes
+
+    bands = native_residual(MIXED, 1.0)
+    assert isinstance(bands, KindBands)
+    assert [type(b.trigger).__name__ for b in bands.bands] == ["Combined", "Dynamic"]
+    np.testing.assert_allclose(bands.edges, [0.125 ** 0.5])
+    for price, rule in ((0.05, MIXED.split(";")[0].split("=")[1]),
+                        (2.0, MIXED.split(";")[1].split("=")[1])):  # fmt: skip
+        kw = {"horizon": 2.0, "comm_cost": price, "observe_comm_cost": True}
+        core = NCSCore(3, autoreset=False, **bands.env_kwargs(kw), **kw)
+        got = run_episodes(zero_residual(bands), core, 900_000)
+        plain = NCSCore(3, autoreset=False, action_mode="broadcast",
+                        trigger=make_rule(rule).trigger, **kw)  # fmt: skip
+        want = run_episodes(make_rule(rule), plain, 900_000)
+        for key in ("return_mean", "broadcast_rate"):
+            np.testing.assert_array_equal(got[key], want[key])
+    with pytest.raises(InvalidArgumentError, match="within one band"):
+        bands.env_kwargs({"comm_cost": (0.1, 1.0)})
+    with pytest.raises(InvalidArgumentError, match="within one band"):
+        bands.bind(NCSCore(1, action_mode="broadcast", trigger=bands.bands[0].trigger,
+                           comm_cost=(0.1, 1.0), observe_comm_cost=True))  # fmt: skip
+    parts = bands.split(0.05, 2.0)
+    assert [p[1] for p in parts] == [(0.05, 0.125 ** 0.5), (0.125 ** 0.5, 2.0)]
+    assert abs(sum(p[2] for p in parts) - 1.0) < 1e-12
+
+
+def test_es_over_a_base_of_two_kinds_runs_a_core_per_band_and_its_file_reproduces_both(
+        tmp_path):  # fmt: skip
+    # Validation ran the first shares of the seeds in the combined band's core and the rest in
+    # the dynamic band's, each drawing its prices in its part of the range: the saved policy,
+    # evaluated in one env per part on the same seeds, gives the same mean return.
+    from train.es import VALIDATION_SEED, ESConfig, _shares, train
+
+    env = {"horizon": 2.0, "comm_cost": [0.05, 2.0], "observe_comm_cost": True}
+    cfg = ESConfig(generations=2, population=4, episodes=3, eval_every=1, eval_episodes=5,
+                   base=MIXED, native=True, env_kwargs=env, threads=1,
+                   run_dir=str(tmp_path / "m"))  # fmt: skip
+    lines = []
+    run = train(cfg, log=lines.append)
+    assert any("one core per trigger kind" in m and "[2, 1]" in m for m in lines)
+    log = json.loads((run / "log.json").read_text())
+    edge = 0.125 ** 0.5
+    k = _shares(5, [np.log(edge / 0.05) / np.log(40.0), np.log(2.0 / edge) / np.log(40.0)])
+    assert k == [3, 2]
+    total, seed = 0.0, VALIDATION_SEED
+    for part, n in zip(((0.05, edge), (edge, 2.0)), k, strict=True):
+        r = evaluate([f"torch:{run}"], n, seed, **{**env, "comm_cost": part})[f"torch:{run}"]
+        assert r["action_mode"] == "native"
+        total += r["return_mean"] * n
+        seed += n
+    assert abs(total / 5 - log["best_validation"]) < 1e-9 * abs(log["best_validation"])
+    at = {c: evaluate([f"torch:{run}"], 2, 900_000, **{**env, "comm_cost": c})
+          for c in (0.1, 1.5)}  # one fixed price in each band
+    assert all(np.isfinite(r[f"torch:{run}"]["return_mean"]) for r in at.values())
+
+
+def test_the_bands_take_episodes_by_log_price_or_equally():
+    from agents.torch_policy import native_residual
+    from train.es import ESConfig, _plan, train
+
+    env = {"comm_cost": [0.05, 2.0], "observe_comm_cost": True}
+    edge = 0.125 ** 0.5
+    for shares, want in (("log", [np.log(edge / 0.05) / np.log(40.0), np.log(2.0 / edge)
+                                  / np.log(40.0)]), ("equal", [0.5, 0.5])):  # fmt: skip
+        cfg = ESConfig(base=MIXED, native=True, env_kwargs=env, band_shares=shares)
+        plan = _plan(cfg, native_residual(MIXED, 1.0))
+        np.testing.assert_allclose([p[2] for p in plan], want)
+        assert [p[1]["comm_cost"] for p in plan] == [(0.05, edge), (edge, 2.0)]
+    with pytest.raises(ValueError, match="--band-shares"):
+        train(ESConfig(base=MIXED, native=True, band_shares="even", run_dir="/nonexistent"),
+              log=lambda _: None)

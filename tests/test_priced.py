@@ -106,3 +106,22 @@ def test_a_residual_es_over_it_saves_a_policy_that_loads_and_acts(tmp_path):
     core, obs = _obs([0.1, 1.0])
     act = pol.bind(core).act(obs)
     assert act.shape == (2, core.N) and np.all(np.isfinite(act))
+
+
+def test_native_anchors_of_two_families_change_kind_with_the_price():
+    # The dynamic rule is the envelope's shape at high prices (low rates), combined at low
+    # ones: a base of both is one KindBands, and it is no threshold-mode policy.
+    from agents.torch_policy import KindBands, native_residual
+
+    kw = {"scenario": "paper"}
+    front = load_front(default_front_path(kw), kw)
+    name = priced_name(front, [0.05, 0.5, 5.0], 0.05, 1.0, native=True,
+                       families=("combined", "dynamic"))  # fmt: skip
+    rule = make_policy(name)
+    assert [r.name.split(":")[0] for r in rule.rules] == ["combined", "combined", "dynamic"]
+    pts = [p for f in ("combined", "dynamic") for p in threshold_points(front, "native", f)]
+    assert rule.rules[-1].name == best_at(pts, 5.0, 0.05, 1.0)["policy"]
+    bands = native_residual(name, 1.0)
+    assert isinstance(bands, KindBands) and len(bands.bands) == 2
+    with pytest.raises(PolicyModeError, match="base of a native residual"):
+        rule.bind(NCSCore(1, action_mode="threshold", observe_comm_cost=True))

@@ -252,10 +252,37 @@ def test_a_compile_left_pending_is_joined_at_the_first_core_or_simulate(cold_on_
     assert done == [] and _warmup._PENDING == []
 
 
+def test_worker_processes_start_after_the_pending_compile(monkeypatch):
+    # train.tune's workers load the kernels that its command compiles side by side.
+    from train.process_map import ProcessMap
+
+    order = []
+    monkeypatch.setattr(_warmup, "join_pending", lambda: order.append("join"))
+
+    class Pool:
+        def __init__(self, *a, **kw):
+            order.append("pool")
+
+        def submit(self, fn, job):
+            class Done:
+                def result(self):
+                    return fn(job)
+            return Done()
+
+        def shutdown(self, **kw):
+            pass
+
+    monkeypatch.setattr("train.process_map.ProcessPoolExecutor", Pool)
+    with ProcessMap(2) as pm:
+        assert pm(abs, [-1, -2]) == [1, 2]
+    assert order == ["join", "pool"]
+
+
 @pytest.mark.parametrize("module, paths", [
     ("navenv.reproduce", ("one",)),
     *((f"train.{m}", ("batch",))
-      for m in ("evaluate", "es", "ppo", "planner", "conditioned", "behaviour", "imitate"))])
+      for m in ("evaluate", "es", "ppo", "planner", "conditioned", "behaviour", "imitate",
+                "tune"))])
 def test_the_tools_start_compiling_the_paths_they_run_at_once(module, paths, monkeypatch):
     import runpy
     import warnings

@@ -13,7 +13,11 @@ one reported: the mean episode return at the env's reward weights.
 With ``--native`` the env runs the base rule itself (broadcast mode, its threshold checked at
 every substep) and the MLP's factor ``exp(scale * tanh(MLP))`` multiplies that rule's threshold
 level per agent until the next decision (``agents.torch_policy.NativeResidual``; a ``priced:``
-base of one family, ``train.priced_base --native``, is interpolated at each copy's price).
+base of one family, ``train.priced_base --native``, is interpolated at each copy's price). A
+``priced:`` base whose anchors change trigger kind with the price (``--native-family combined
+--native-family dynamic``, ``agents.torch_policy.KindBands``) runs one core per kind: each takes
+its band's share of every generation's episodes and draws their prices in its band, so that the
+prices stay log-uniform over ``comm_cost=(lo, hi)``.
 
 The search is OpenAI-ES (Salimans et al. 2017) with antithetic pairs, centred ranks and Adam:
 each generation draws ``--population`` perturbations of the weights, runs every one of them on
@@ -28,6 +32,7 @@ mappo:RUN`` reads (``agents.torch_policy``).
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import itertools
 import json
@@ -68,6 +73,9 @@ class ESConfig:
     native: bool = False
     scale: float = 1.0  # largest change of log eps the MLP can make
     fitness: str = "return"  # "return" (mean episode return) or "episode-rank"
+    #: episodes per core of a base of several kinds (KindBands): "log" (by the band's share of
+    #: log price: log-uniform over the range) or "equal" (the same number in each band)
+    band_shares: str = "log"
     oracle: str = ""  # diagnostic: "own" or "full" also read errors from the global state
     #: threshold_force mode: a broadcast is forced where the latest value is unacknowledged
     #: this many seconds after it was sent (the re-sending rule at decision instants), unless
@@ -97,19 +105,66 @@ class ESConfig:
             kw["comm_cost"] = self.comm_cost
         return kw
 
-    def core(self, copies: int, **kw):
-        """A core of ``copies`` episodes in the search's mode (with the native base rule)."""
+    def core(self, copies: int, *, base=None, **kw):
+        """A core of ``copies`` episodes in the search's mode (with the native base rule,
+        ``base`` or the config's); ``kw`` overrides the env keywords."""
         from navenv.env_core import NCSCore
 
+        env = {**self.env(), **kw}
         if self.native:
-            kw["trigger"] = _native_base(self).trigger
-        return NCSCore(copies, autoreset=False, action_mode=self.mode, **kw, **self.env())
+            env["trigger"] = (base or _native_base(self)).select_for(env).trigger
+        return NCSCore(copies, autoreset=False, action_mode=self.mode, **env)
 
 
 def _native_base(cfg: ESConfig):
-    from agents.torch_policy import NativeResidual
+    from agents.torch_policy import native_residual
 
-    return NativeResidual(cfg.base, cfg.scale)
+    return native_residual(cfg.base, cfg.scale)
+
+
+def _plan(cfg: ESConfig, base) -> list[tuple]:
+    """``(base, env keywords, share of the episodes)`` per core of the search: one, or for a
+    native base of several trigger kinds (``agents.torch_policy.KindBands``) trained over a
+    price range, one per band that the range crosses, each drawing its prices in its part
+    (so that the prices are log-uniform over the range, stratified by band)."""
+    from agents.torch_policy import KindBands
+
+    price = cfg.env().get("comm_cost")
+    if not isinstance(base, KindBands) or np.ndim(price) == 0:
+        return [(base, {}, 1.0)]
+    parts = base.split(*price)
+    return [(band, {"comm_cost": part}, share if cfg.band_shares == "log" else 1.0 / len(parts))
+            for band, part, share in parts]  # fmt: skip
+
+
+def _shares(total: int, shares) -> list[int]:
+    """``total`` split by ``shares`` (largest remainders), at least 1 each."""
+    raw = np.asarray(shares, dtype=np.float64) * total
+    n = np.maximum(np.floor(raw).astype(int), 1)
+    for j in np.argsort(n - raw)[: max(total - int(n.sum()), 0)]:
+        n[j] += 1
+    if n.sum() > total:
+        raise ValueError(f"{total} episodes cannot cover {len(n)} price bands: give more")
+    return [int(k) for k in n]
+
+
+class _Cores:
+    """The search's episodes on the cores of :func:`_plan`: each core takes its share of
+    every list of seeds (the first share the first core's, and so on), ``per_seed`` copies
+    per seed (point-major, as :func:`_returns`)."""
+
+    def __init__(self, cfg: ESConfig, plan, per_seed: int, episodes: int, threads: int) -> None:
+        self.counts = _shares(episodes, [share for *_, share in plan])
+        self.parts = [(cfg.core(per_seed * k, threads=threads, base=b, **kw), b)
+                      for (b, kw, _), k in zip(plan, self.counts, strict=True)]  # fmt: skip
+
+    def returns(self, pop: _Population, seeds: list[int]) -> np.ndarray:
+        """(P, len(seeds)) returns, each core on its share of ``seeds``."""
+        out, i = [], 0
+        for (core, base), k in zip(self.parts, self.counts, strict=True):
+            out.append(_returns(core, pop.with_base(base), seeds[i:i + k]))
+            i += k
+        return np.concatenate(out, axis=1)
 
 
 class MLP:
@@ -198,9 +253,9 @@ class _Population(Policy):
         self.oracle = oracle
         self.needs_state = bool(oracle)
         self.force_timeout = force_timeout
-        from agents.torch_policy import NativeResidual
+        from agents.torch_policy import KindBands, NativeResidual
 
-        self.native = isinstance(base, NativeResidual)
+        self.native = isinstance(base, NativeResidual | KindBands)
         self.modes = (("broadcast",) if self.native else ("threshold",) if force_timeout is None
                       else ("threshold_force",))  # fmt: skip
 
@@ -209,6 +264,14 @@ class _Population(Policy):
         if self.base is not None:
             self.base.bind(env)
         return self
+
+    def with_base(self, base) -> _Population:
+        """The same weights over another base rule (the band of another core, :class:`_Cores`)."""
+        if base is self.base:
+            return self
+        out = copy.copy(self)
+        out.base = base
+        return out
 
     def _act(self, obs, state):
         b = self.binding
@@ -253,13 +316,21 @@ def _fitness(returns: np.ndarray, kind: str) -> np.ndarray:
     return ranks.mean(axis=1) / max(returns.shape[0] - 1, 1)
 
 
-def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
-    """Observation mean and variance under the base rule (or eps_mid) on 32 episodes."""
+def _obs_stats(cfg: ESConfig, plan) -> tuple[np.ndarray, np.ndarray]:
+    """Observation mean and variance under the base rule (or eps_mid) on 32 episodes (each
+    core of ``plan``, :func:`_plan`, its share)."""
+    obs_seen, seed = [], ES_SEED - 1000
+    for (base, kw, _), k in zip(plan, _shares(32, [p[2] for p in plan]), strict=True):
+        _record_obs(cfg, cfg.core(k, base=base, **kw), base, seed, obs_seen)
+        seed += k
+    x = np.concatenate(obs_seen)
+    return x.mean(axis=0), x.var(axis=0)
+
+
+def _record_obs(cfg: ESConfig, core, base, seed: int, obs_seen: list) -> None:
     from train.evaluate import run_episodes
 
-    core = cfg.core(32)
     logs = log_columns(core.layout)
-    obs_seen = []
 
     class Recorder(Policy):
         modes = (cfg.mode,)
@@ -279,9 +350,7 @@ def _obs_stats(cfg: ESConfig, base) -> tuple[np.ndarray, np.ndarray]:
 
     if base is not None and not cfg.native:
         base.bind(core)
-    run_episodes(Recorder(), core, ES_SEED - 1000)
-    x = np.concatenate(obs_seen)
-    return x.mean(axis=0), x.var(axis=0)
+    run_episodes(Recorder(), core, seed)
 
 
 def train(cfg: ESConfig, *, log=None) -> Path:
@@ -296,6 +365,8 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         raise ValueError(f"--oracle: 'own' or 'full', got {cfg.oracle!r}")
     if cfg.fitness not in ("return", "episode-rank"):
         raise ValueError(f"--fitness: 'return' or 'episode-rank', got {cfg.fitness!r}")
+    if cfg.band_shares not in ("log", "equal"):
+        raise ValueError(f"--band-shares: 'log' or 'equal', got {cfg.band_shares!r}")
     if cfg.native and (not cfg.base or cfg.force_timeout is not None or cfg.oracle):
         raise ValueError("--native: needs --base (the rule the env runs), and takes neither "
                          "--force-timeout nor --oracle")
@@ -309,19 +380,23 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         return make_policy(cfg.base.split("@")[0]) if cfg.base else None
 
     base = make_base()
-    probe = cfg.core(1)
+    plan = _plan(cfg, base)
+    probe = cfg.core(1, base=plan[0][0], **plan[0][1])
     D = probe.obs_dim
     logs = log_columns(probe.layout)
     mid = math.sqrt(probe.cfg.eps_min * probe.cfg.eps_max)
     mlp = MLP([D + oracle_size(cfg.oracle, probe.N, probe.m), *cfg.hidden, _outputs(cfg)])
     theta = mlp.init(rng)
-    mean, var = _obs_stats(cfg, base)
+    mean, var = _obs_stats(cfg, plan)
     P, K = cfg.population, cfg.episodes
-    core = cfg.core(P * K, threads=cfg.threads)
-    vcore = cfg.core(cfg.eval_episodes, threads=cfg.threads)
-    if base is not None:
-        base.bind(core)
+    cores = _Cores(cfg, plan, P, K, cfg.threads)
+    if len(plan) > 1:
+        bands = ", ".join(f"{kw['comm_cost'][0]:.4g}-{kw['comm_cost'][1]:.4g} "
+                          f"({type(b.trigger).__name__})" for b, kw, _ in plan)  # fmt: skip
+        log(f"es: one core per trigger kind of the base, prices {bands}: {cores.counts} of "
+            f"the {K} episodes of each perturbation")
     vbase = make_base()
+    vcores = _Cores(cfg, _plan(cfg, vbase), 1, cfg.eval_episodes, cfg.threads)
 
     vseeds = list(range(VALIDATION_SEED, VALIDATION_SEED + cfg.eval_episodes))
     start = []  # the starting policy's validation returns, per episode
@@ -331,7 +406,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         the starting policy per episode (every price weighs the same here too)."""
         pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid, logs, cfg.oracle,
                           cfg.force_timeout)  # fmt: skip
-        ret = _returns(vcore, pop, vseeds)[0]
+        ret = vcores.returns(pop, vseeds)[0]
         if cfg.fitness == "return":
             return float(ret.mean())
         if not start:
@@ -352,7 +427,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
             raise ValueError("too many generations for the training seed range")
         pop = _Population(mlp, theta[None] + cfg.sigma * noise, mean, var, base, cfg.scale, mid,
                           logs, cfg.oracle, cfg.force_timeout)  # fmt: skip
-        rets = _returns(core, pop, seeds)  # (P, K): the same episodes for all
+        rets = cores.returns(pop, seeds)  # (P, K): the same episodes for all
         fit = _fitness(rets, cfg.fitness)
         ret = rets.mean(axis=1)
         ranks = np.empty(P)
@@ -462,6 +537,9 @@ _HELP = {
     "fitness": "what a perturbation is ranked by: 'return' (the mean episode return) or "
                "'episode-rank' (its mean rank over the episodes: every episode weighs the same, "
                "for a price-conditioned policy trained with comm_cost=(lo, hi))",
+    "band_shares": "with a --native base of several trigger kinds over a price range: each "
+                   "kind's core takes episodes by its band's share of log price ('log': "
+                   "log-uniform prices) or 'equal' numbers",
     "oracle": "diagnostic, not a deployable policy: the MLP also reads, from the global state, "
               "'own': the agent's signed nav-ideal error and the network's largest one; 'full': "
               "every agent's error and gap (is the information an agent lacks what limits "

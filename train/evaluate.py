@@ -336,7 +336,7 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
                     "this policy is not one"
                 )
             key = ("native", pol.name)
-            kw = pol.native_env_kwargs()
+            kw = pol.native_env_kwargs(env_kwargs)
         else:
             key, kw = mode, {"action_mode": mode}
         if key not in cores:
@@ -455,7 +455,7 @@ def _run_shared(pols: list, mode: str, episodes: int, seed: int, threads: int,
     P, N = len(pols), first.binding.N
     if mode == "native":
         core = NCSCore(P * episodes, autoreset=False, threads=threads,
-                       **first.native_env_kwargs(), **env_kwargs)  # fmt: skip
+                       **first.native_env_kwargs(env_kwargs), **env_kwargs)  # fmt: skip
         core.set_trigger_params(np.repeat(np.stack([p.trigger.user_params(N) for p in pols]),
                                           episodes, axis=0))  # fmt: skip
         actor = first  # bound natively: the env runs every copy's rule, it adds no broadcast

@@ -10,7 +10,10 @@ Held-out episodes are not read.
 
 With ``--native`` the anchors are the front's ``combined@native`` points instead (one family,
 so that the env runs one trigger whose parameters each copy interpolates at its price), the
-base of ``train.es --native`` (``agents.torch_policy.NativeResidual``).
+base of ``train.es --native`` (``agents.torch_policy.NativeResidual``). ``--native-family``
+(repeatable) picks other native families: with ``--native-family combined --native-family
+dynamic`` each anchor takes the best point of either, so the base changes trigger kind with the
+price (``agents.torch_policy.KindBands``: ``train.es`` then runs one core per kind).
 
     python -m train.es --base "$(python -m train.priced_base --price-range 0.02 20)" \\
         --env-kwargs '{"observe_age": true, "comm_cost": [0.02, 20], "observe_comm_cost": true}' \\
@@ -56,15 +59,16 @@ def best_at(points: list[dict], price: float, decision_period: float,
 
 
 def priced_name(front: dict, prices, decision_period: float, error_weight: float, *,
-                native: bool = False) -> str:  # fmt: skip
-    """The ``priced:`` name of the best point at each price (``native``: of the
-    ``combined@native`` points); an anchor whose neighbours on both sides hold its rule is
-    dropped (it changes nothing)."""
-    points = (threshold_points(front, "native", "combined") if native
+                native: bool = False, families=("combined",)) -> str:  # fmt: skip
+    """The ``priced:`` name of the best point at each price (``native``: of the native points
+    of ``families``); an anchor whose neighbours on both sides hold its rule is dropped (it
+    changes nothing)."""
+    points = ([p for f in families for p in threshold_points(front, "native", f)] if native
               else threshold_points(front))  # fmt: skip
     if not points:
-        raise ValueError("the front file has no " + ("combined@native" if native else
-                                                     "threshold-mode") + " point")
+        raise ValueError("the front file has no " + (
+            "/".join(f"{f}@native" for f in families) if native else "threshold-mode")
+            + " point")  # fmt: skip
     prices = sorted(float(c) for c in prices)
     rules = [best_at(points, c, decision_period, error_weight)["policy"] for c in prices]
     keep = [k for k in range(len(rules))
@@ -85,16 +89,23 @@ def main(argv=None) -> str:
     ap.add_argument("--anchors", type=int, default=9, help="log-spaced anchor prices (9)")
     ap.add_argument("--native", action="store_true",
                     help="anchors from the combined@native points (for train.es --native)")
+    ap.add_argument("--native-family", action="append", choices=["event", "decaying", "state",
+                                                                 "combined", "dynamic"],
+                    help="with --native: the native families the anchors come from "
+                         "(repeatable; default combined)")
     args = ap.parse_args(argv)
     lo, hi = args.price_range
     if not 0 < lo < hi or args.anchors < 1:
         ap.error("--price-range: need 0 < LO < HI; --anchors: 1 or more")
+    if args.native_family and not args.native:
+        ap.error("--native-family: only with --native")
     env_kwargs = {"scenario": args.scenario}
     front = load_front(args.front or default_front_path(env_kwargs), env_kwargs)
     cfg = NCSCore(1, **env_kwargs).cfg
     prices = np.geomspace(lo, hi, args.anchors) if args.anchors > 1 else [lo]
     name = priced_name(front, prices, cfg.decision_period, cfg.error_weight,
-                       native=args.native)  # fmt: skip
+                       native=args.native,
+                       families=args.native_family or ("combined",))  # fmt: skip
     print(name)
     return name
 

@@ -79,6 +79,11 @@ class ProcessMap:
         if self.workers == 1 or len(jobs) <= 1:
             return [fn(job) for job in jobs]
         if self._pool is None:
+            from navenv._warmup import join_pending
+
+            # The command's cold compile, if one is running, first: workers started now would
+            # each compile the kernels again instead of loading them.
+            join_pending()
             self._pool = ProcessPoolExecutor(
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
                 initializer=_init, initargs=(self.plugins,))  # fmt: skip

@@ -1029,7 +1029,7 @@ def paired(a: dict, b: dict, metric: str = "nav_ideal_error_mean") -> dict:
 
 
 if __name__ == "__main__":
-    from navenv import log_to_stderr
+    from navenv._warmup import command
 
-    log_to_stderr()  # the one-off compile notice, and the library's log lines
+    command(("batch",))  # the compile notice; a cold compile side by side (the workers wait)
     main()
