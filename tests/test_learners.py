@@ -342,3 +342,39 @@ def test_the_bands_take_episodes_by_log_price_or_equally():
     with pytest.raises(ValueError, match="--band-shares"):
         train(ESConfig(base=MIXED, native=True, band_shares="even", run_dir="/nonexistent"),
               log=lambda _: None)
+
+
+@pytest.mark.parametrize("validation", ["mean", "worst-band"])
+def test_the_validation_score_over_bands_is_the_mean_or_the_worst_bands_gain(validation,
+                                                                           tmp_path):  # fmt: skip
+    # The start is the base itself (the output weights start at 0): the saved policy's gain
+    # over its zeroed copy, per band on the same seeds, gives the logged best score.
+    from agents.torch_policy import NativeResidualPolicy, load_policy_file
+    from train.es import VALIDATION_SEED, ESConfig, train
+
+    env = {"horizon": 2.0, "comm_cost": [0.05, 2.0], "observe_comm_cost": True}
+    # (Seed and sigma chosen so that a generation beats the start, a different one for each
+    # score: the two scores pick different weights.)
+    cfg = ESConfig(generations=3, population=4, episodes=2, eval_every=1, eval_episodes=4,
+                   sigma=0.2, seed=4, base=MIXED, native=True, env_kwargs=env, threads=1,
+                   fitness="episode-rank", band_shares="equal", validation=validation,
+                   run_dir=str(tmp_path / "v"))  # fmt: skip
+    run = train(cfg, log=lambda _: None)
+    log = json.loads((run / "log.json").read_text())
+    best = log["best_validation"]
+    assert log["best_generation"] == {"mean": 3, "worst-band": 2}[validation]
+    ckpt = load_policy_file(run, "test")
+    for w in ckpt["actor"].values():
+        w.zero_()
+    edge = 0.125 ** 0.5
+    gains = []
+    for j, part in enumerate(((0.05, edge), (edge, 2.0))):
+        kw = {**env, "comm_cost": part}
+        seed = VALIDATION_SEED + 2 * j
+        got = evaluate([f"torch:{run}"], 2, seed, **kw)[f"torch:{run}"]["per_episode"]
+        zero = evaluate([NativeResidualPolicy(ckpt, name="zero")], 2, seed, **kw)["zero"]
+        a = np.asarray(got["return_mean"])
+        b = np.asarray(zero["per_episode"]["return_mean"])
+        gains.append((a - b) / np.abs(b))
+    want = min(g.mean() for g in gains) if validation == "worst-band" else np.mean(gains)
+    assert abs(best - want) < 1e-6  # the returns agree to ~1e-9 relative

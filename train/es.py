@@ -76,6 +76,9 @@ class ESConfig:
     #: episodes per core of a base of several kinds (KindBands): "log" (by the band's share of
     #: log price: log-uniform over the range) or "equal" (the same number in each band)
     band_shares: str = "log"
+    #: the validation score under episode-rank: "mean" (the mean relative gain over the start)
+    #: or "worst-band" (that of the band, KindBands, where it is lowest)
+    validation: str = "mean"
     oracle: str = ""  # diagnostic: "own" or "full" also read errors from the global state
     #: threshold_force mode: a broadcast is forced where the latest value is unacknowledged
     #: this many seconds after it was sent (the re-sending rule at decision instants), unless
@@ -367,6 +370,8 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         raise ValueError(f"--fitness: 'return' or 'episode-rank', got {cfg.fitness!r}")
     if cfg.band_shares not in ("log", "equal"):
         raise ValueError(f"--band-shares: 'log' or 'equal', got {cfg.band_shares!r}")
+    if cfg.validation not in ("mean", "worst-band"):
+        raise ValueError(f"--validation: 'mean' or 'worst-band', got {cfg.validation!r}")
     if cfg.native and (not cfg.base or cfg.force_timeout is not None or cfg.oracle):
         raise ValueError("--native: needs --base (the rule the env runs), and takes neither "
                          "--force-timeout nor --oracle")
@@ -411,7 +416,11 @@ def train(cfg: ESConfig, *, log=None) -> Path:
             return float(ret.mean())
         if not start:
             start.append(ret)
-        return float(np.mean((ret - start[0]) / np.abs(start[0])))
+        gain = (ret - start[0]) / np.abs(start[0])
+        if cfg.validation == "worst-band":
+            ends = np.cumsum([0, *vcores.counts])
+            return float(min(gain[a:b].mean() for a, b in itertools.pairwise(ends)))
+        return float(gain.mean())
 
     m_adam, v_adam = np.zeros(mlp.n), np.zeros(mlp.n)
     history = []
@@ -540,6 +549,9 @@ _HELP = {
     "band_shares": "with a --native base of several trigger kinds over a price range: each "
                    "kind's core takes episodes by its band's share of log price ('log': "
                    "log-uniform prices) or 'equal' numbers",
+    "validation": "under --fitness episode-rank, what picks the best weights: 'mean' (the "
+                  "mean relative gain over the start on the validation episodes) or "
+                  "'worst-band' (the lowest band's, with a base of several trigger kinds)",
     "oracle": "diagnostic, not a deployable policy: the MLP also reads, from the global state, "
               "'own': the agent's signed nav-ideal error and the network's largest one; 'full': "
               "every agent's error and gap (is the information an agent lacks what limits "
