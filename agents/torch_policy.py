@@ -179,7 +179,11 @@ class NativeResidual:
         forced)."""
         rows = self.base_rows(obs)
         f = np.exp(self.scale * np.asarray(a, dtype=np.float64))[..., None]
-        self.core.set_trigger_params(rows * f ** self.power, keep_state=True)
+        # The internal state runs on between decisions; at an episode's first decision it starts
+        # from these parameters (a priced base's eta0 at the copy's price), not from those the
+        # core's previous episode ended with.
+        started = obs[:, 0, self.layout["time"]][:, 0] > 0.0
+        self.core.set_trigger_params(rows * f ** self.power, keep_state=started)
         return np.zeros(np.shape(a), dtype=np.int64)
 
 

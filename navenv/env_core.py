@@ -831,7 +831,9 @@ class NCSCore:
         now and at every later reset; the dynamic trigger's internal variable restarts at its
         ``eta0``, unless ``keep_state``: then a running episode keeps every trigger's internal
         state (the rows past ``PARAMS``) and only the parameters change (a policy that adjusts
-        the rule between decisions, ``agents.torch_policy.NativeResidual``)."""
+        the rule between decisions, ``agents.torch_policy.NativeResidual``). ``keep_state`` is
+        one bool, or one per copy (B,): a copy whose episode has just begun restarts its state
+        from the new parameters, not from those its previous episode ended with."""
         trig = self._trigger
         if self.cfg.action_mode != "broadcast" or isinstance(trig, Never):
             raise InvalidArgumentError(
@@ -854,10 +856,13 @@ class NCSCore:
         if self.state is None:
             return
         r = full.shape[-1]
-        if keep_state and r > k_user:
+        keep = np.broadcast_to(np.asarray(keep_state, dtype=bool), (self.B,))
+        if keep.any() and r > k_user:
             # Row i r + j of Q holds column j of agent i: write the parameter columns only.
             rows = (np.arange(self.N)[:, None] * r + np.arange(k_user)[None, :]).ravel()
             self.state.Q[rows] = self._trigger_q[rows]
+            if not keep.all():
+                self.state.Q[: self._trig_rows, ~keep] = self._trigger_q[:, ~keep]
         else:
             self.state.Q[: self._trig_rows] = self._trigger_q
 

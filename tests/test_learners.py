@@ -378,3 +378,33 @@ def test_the_validation_score_over_bands_is_the_mean_or_the_worst_bands_gain(val
         gains.append((a - b) / np.abs(b))
     want = min(g.mean() for g in gains) if validation == "worst-band" else np.mean(gains)
     assert abs(best - want) < 1e-6  # the returns agree to ~1e-9 relative
+
+
+def test_a_native_residual_starts_each_episode_from_its_own_parameters():
+    # A priced dynamic base sets eta0 per copy by its price. Each episode's eta starts from the
+    # eta0 of its first decision: a core's second run of the same episodes is its first, and
+    # eta at t = 0 is the copy's own eta0, not what the previous episode's copy ended with.
+    from agents.torch_policy import NativeResidual
+    from navenv.env_core import NCSCore
+    from navenv._kernel import DYN_ETA, DYN_ROWS
+    from train.evaluate import run_episodes
+
+    lo, hi = "dynamic:0.03,0.3,1.0,1.2,0.4,0.05", "dynamic:0.05,0.4,2.0,1.0,0.3,3.0"
+    res = NativeResidual(f"priced:0.125={lo};1={hi}", 1.0)
+
+    def core():
+        return NCSCore(4, autoreset=False, action_mode="broadcast", horizon=2.0,
+                       trigger=res.trigger, comm_cost=(0.1, 2.0), observe_comm_cost=True)
+
+    used = core()
+    first = run_episodes(zero_residual(res), used, 900_000)["return_mean"]
+    again = run_episodes(zero_residual(res), used, 900_000)["return_mean"]
+    np.testing.assert_array_equal(again, first)
+    fresh = core()
+    obs, _ = fresh.reset(seed=7)
+    res.bind(fresh)
+    res.apply(np.zeros(obs.shape[:2]), obs)
+    eta0 = res.base_rows(obs)[..., 5]  # (B, N): interpolated at each copy's price
+    eta = fresh.state.Q[np.arange(fresh.N) * DYN_ROWS + DYN_ETA]  # (N, B)
+    np.testing.assert_array_equal(eta, eta0.T)
+    assert len(set(np.round(eta0[:, 0], 9))) > 1  # the copies' prices differ
