@@ -25,13 +25,10 @@ import numpy as np
 
 from agents.base import Policy, PolicyModeError
 from agents.baselines import TriggerPolicy
+from agents.torch_policy import LEVEL_PARAMS
 from navenv.errors import InvalidArgumentError
 
 __all__ = ["PricedRule", "parse_priced"]
-
-#: Trigger kinds without a threshold-mode form that a native residual scales
-#: (``agents.torch_policy.LEVEL_PARAMS``): anchors of a ``train.es --native`` base only.
-NATIVE_ONLY = ("Dynamic",)
 
 
 class PricedRule(Policy):
@@ -55,8 +52,10 @@ class PricedRule(Policy):
                 f"priced: prices must be positive and increasing, got {prices}"
             )
         for r in rules:
+            # A rule without a threshold-mode form whose level a native residual scales (the
+            # dynamic one) can anchor a train.es --native base only.
             if not isinstance(r, TriggerPolicy) or not (
-                    "threshold" in r.modes or type(r.trigger).__name__ in NATIVE_ONLY):
+                    "threshold" in r.modes or type(r.trigger).__name__ in LEVEL_PARAMS):
                 raise InvalidArgumentError(
                     f"priced: {r.name!r} has no threshold-mode rule; use event, decaying, state "
                     "or combined (or dynamic, in the base of train.es --native only)"
