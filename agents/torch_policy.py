@@ -23,6 +23,8 @@ __all__ = ["FORMAT", "LEVEL_PARAMS", "KindBands", "NativeResidual", "Residual", 
            "build_actor", "forced", "native_residual", "normalise"]
 
 FORMAT = 1
+#: What the errors call a policy file of this module.
+WHO = "torch policy (a train.es or train.mappo run)"
 #: Normalised observations are clipped to this magnitude (as SB3's VecNormalize does).
 CLIP_OBS = 10.0
 
@@ -356,7 +358,7 @@ class TorchPolicy(Policy):
 
         if checkpoint.get("format") != FORMAT:
             raise InvalidArgumentError(
-                f"mappo: policy file of format {checkpoint.get('format')!r}, expected {FORMAT}"
+                f"{WHO}: policy file of format {checkpoint.get('format')!r}, expected {FORMAT}"
             )
         self.checkpoint = checkpoint
         self.obs_dim = int(checkpoint["obs_dim"])
@@ -389,7 +391,7 @@ class TorchPolicy(Policy):
     def load(cls, path, *, deterministic: bool = True) -> TorchPolicy:
         """Load the policy file at ``path`` (a ``policy.pt``, or the run folder holding it)."""
 
-        ckpt = load_policy_file(path, "mappo")
+        ckpt = load_policy_file(path, WHO)
         kind = NativeResidualPolicy if ckpt.get("native_residual") else cls
         return kind(ckpt, deterministic=deterministic, name=f"mappo:{path}")
 

@@ -90,6 +90,20 @@ def test_mappo_trains_saves_and_loads(tmp_path):
     assert hist["agent_steps"] == 4096 and hist["agent_steps_per_s"] > 0
 
 
+def test_a_missing_or_foreign_policy_file_is_named_as_a_torch_policy(tmp_path):
+    import torch
+
+    from agents.torch_policy import TorchPolicy
+    from navenv.errors import InvalidArgumentError
+
+    with pytest.raises(InvalidArgumentError, match=r"torch policy \(a train.es or train.mappo "
+                       r"run\): no policy file at"):  # fmt: skip
+        TorchPolicy.load(tmp_path / "absent")
+    torch.save({"format": 99}, tmp_path / "policy.pt")
+    with pytest.raises(InvalidArgumentError, match=r"torch policy .*format 99, expected 1"):
+        TorchPolicy.load(tmp_path)
+
+
 def test_oracle_features_are_the_nav_ideal_errors_of_the_state():
     from agents.base import Binding
     from navenv.env_core import NCSCore
