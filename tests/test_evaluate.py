@@ -178,6 +178,28 @@ def test_paired_difference_of_a_policy_to_itself_is_zero():
     assert res["event:0.2"]["envelope_difference"]["mean"] == pytest.approx(0.0, abs=1e-15)
 
 
+def test_the_best_analytic_return_is_the_best_analytic_point_paired_per_episode():
+    def result(family, returns):
+        r = np.asarray(returns, dtype=np.float64)
+        return {"family": family, "return_mean": float(r.mean()), "broadcast_rate": 1.0,
+                "per_episode": {"return_mean": r}}  # fmt: skip
+
+    mine = result("torch", [-10.0, -12.0, -11.0])
+    results = {"torch:RUN": mine, "torch:OTHER": result("torch", [0.0, 0.0, 0.0]),
+               "event:0.3": result("event", [-11.0, -12.5, -12.0]),
+               "combined:1,2,3,4": result("combined", [-10.5, -13.5, -12.0])}  # fmt: skip
+    b = E.best_analytic_return(mine, results)
+    # The learned policies (itself and the better one) are no analytic point.
+    assert b["policy"] == "event:0.3" and b["return"] == pytest.approx(-11.833333333333334)
+    m, ci = E.mean_ci([1.0, 0.5, 1.0])
+    assert b["difference"]["mean"] == pytest.approx(m) and b["difference"]["ci95"] == ci
+    mine["best_analytic_return"] = b
+    line = E.format_best_returns(results).splitlines()[1]
+    assert line.split()[:2] == ["torch:RUN", f"{m:+.4g}"] and "event:0.3" in line
+    with pytest.raises(E.InvalidArgumentError, match="no analytic policy"):
+        E.best_analytic_return(mine, {"torch:RUN": mine})
+
+
 def test_envelope_interpolates_in_log_rate_and_takes_the_minimum():
     def fake(rate, errs):
         return {"broadcast_rate": rate, "nav_ideal_error_mean": float(np.mean(errs)),

@@ -31,6 +31,8 @@ def test_main_job_trains_evaluates_and_writes_its_files(tmp_path, trainer):
     d = summary["learned"]["envelope_difference"]  # against the tuned front
     assert {"envelope_error", "broadcast_rate", "relative"} <= set(d) or "reason" in d
     assert [row["rate"] for row in summary["table"]] == [0.8, 1.2, 2.0, 5.0]
+    b = summary["best_analytic_return"]  # paired against the best analytic point's return
+    assert not b["policy"].startswith(("torch:", "sb3:")) and len(b["difference"]["ci95"]) == 2
     assert ("at_own_rate" in summary) is (trainer == "es")
     if trainer == "es":
         # Its base is the front's best threshold rule on *training* episodes.

@@ -69,8 +69,10 @@ __all__ = [
     "EVAL_SEED",
     "TRAIN_SEED_LIMIT",
     "Envelope",
+    "best_analytic_return",
     "envelope",
     "evaluate",
+    "format_best_returns",
     "format_table",
     "main",
     "pareto_plot",
@@ -113,6 +115,29 @@ def mean_ci(x, level: float = 0.95) -> tuple[float, list[float]]:
 
     half = float(student.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
     return m, [m - half, m + half]
+
+
+def paired(a: dict, b: dict, metric: str = "nav_ideal_error_mean") -> dict:
+    """``a``'s metric minus ``b``'s, paired per episode, with a 95 % t-interval."""
+    d = np.asarray(a["per_episode"][metric]) - np.asarray(b["per_episode"][metric])
+    m, ci = mean_ci(d)
+    return {"mean": m, "ci95": ci, "relative": m / b[metric], "error": a[metric],
+            "rate": a["broadcast_rate"], "reference_error": b[metric],
+            "reference_rate": b["broadcast_rate"]}  # fmt: skip
+
+
+def best_analytic_return(result: dict, results: dict) -> dict:
+    """The analytic policy of ``results`` (no learned family) with the best mean return, and
+    ``result``'s return minus its, paired per episode (``difference``: mean, 95 % t-interval):
+    issue 16's "a better return than every tuned analytic point" holds where the interval's
+    lower end is above 0."""
+    analytic = {n: r for n, r in results.items()
+                if r is not result and r["family"] not in LEARNED_FAMILIES}  # fmt: skip
+    if not analytic:
+        raise InvalidArgumentError("best_analytic_return: no analytic policy among the results")
+    name, best = max(analytic.items(), key=lambda kv: kv[1]["return_mean"])
+    return {"policy": name, "return": best["return_mean"],
+            "difference": paired(result, best, "return_mean")}
 
 
 # -- running one policy -----------------------------------------------------------------------
@@ -492,6 +517,7 @@ def compare_with_front(policies, episodes: int = 100, seed: int = EVAL_SEED, *, 
     for p in policies:
         name = p.name if isinstance(p, Policy) else p
         results[name]["envelope_difference"] = env.paired_difference(results[name])
+        results[name]["best_analytic_return"] = best_analytic_return(results[name], results)
     return results, env
 
 
@@ -725,6 +751,23 @@ def format_envelope(results: dict, env: Envelope) -> str:
             ci = f"[{lo:+.4g}, {hi:+.4g}]" if lo is not None and math.isfinite(lo) else "[-]"
             lines.append(f"  {n:<34} {d['mean']:+.4g} {ci}  (envelope {d['envelope_error']:.4g}"
                          f" at rate {d['broadcast_rate']:.4g}, {100 * d['relative']:+.1f}%)")
+    return "\n".join(lines)
+
+
+def format_best_returns(results: dict) -> str:
+    """The lines of ``best_analytic_return`` (:func:`compare_with_front`), one per policy."""
+    rows = [(n, r["best_analytic_return"]) for n, r in results.items()
+            if r.get("best_analytic_return")]  # fmt: skip
+    if not rows:
+        return ""
+    lines = ["Paired difference to the best analytic return (policy - best, 95% CI):"]
+    for n, b in rows:
+        d = b["difference"]
+        lo, hi = d["ci95"]
+        ci = f"[{lo:+.4g}, {hi:+.4g}]" if math.isfinite(lo) else "[-]"
+        own = results[n]["return_mean"]
+        lines.append(f"  {n:<34} {d['mean']:+.4g} {ci}  (return {own:.4g}; best "
+                     f"{b['return']:.4g}: {_legend_label(b['policy'])})")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -977,6 +1020,8 @@ def main(argv=None) -> dict:
     if env is not None:
         print()
         print(format_envelope(results, env))
+    if tuned:
+        print(format_best_returns(results))
     print(f"\n{len(results)} policies x {args.episodes} episodes in {elapsed:.1f} s")
     if args.json:
         write_json(results, args.json, env)

@@ -93,9 +93,9 @@ def comparison(learned: str, *, episodes: int = 100, env_kwargs=None,
     and the baselines on held-out episodes; returns results, envelopes and the summary."""
     import warnings
 
-    from train.evaluate import LEARNED_FAMILIES, EVAL_SEED, compare_with_front, envelope, evaluate
+    from train.evaluate import EVAL_SEED, compare_with_front, envelope, evaluate
     from train.front import default_front_path, load_front
-    from train.tune import level_slice, one_parameter_slices, own_rate_comparison, paired
+    from train.tune import level_slice, one_parameter_slices, own_rate_comparison
     from train.tune import tune_at_rate
 
     env_kwargs = env_kwargs or {"scenario": "paper"}
@@ -109,11 +109,7 @@ def comparison(learned: str, *, episodes: int = 100, env_kwargs=None,
     out["learned"]["envelope_difference"] = lr["envelope_difference"]
     out["learned"]["one_parameter_difference"] = old.paired_difference(lr)
     # The best return of any analytic point evaluated here, at the env's weights.
-    analytic = {n: r for n, r in results.items()
-                if n != learned and r["family"] not in LEARNED_FAMILIES}
-    best_ret = max(analytic.items(), key=lambda kv: kv[1]["return_mean"])
-    out["best_analytic_return"] = {"policy": best_ret[0], "return": best_ret[1]["return_mean"],
-                                   "difference": paired(lr, best_ret[1], "return_mean")}
+    out["best_analytic_return"] = lr["best_analytic_return"]
     if target_episodes:
         rate = float(lr["broadcast_rate"])
         t0 = time.perf_counter()

@@ -48,7 +48,7 @@ from train.evaluate import (
     env_kwargs_from_args,
     envelope,
     evaluate,
-    mean_ci,
+    paired,
 )
 from train.families import (
     FAMILIES,
@@ -1017,15 +1017,6 @@ def format_difference(d: dict) -> str:
         return d.get("reason", "not comparable")
     return (f"{d['mean']:+.4g} [{d['ci95'][0]:+.4g}, {d['ci95'][1]:+.4g}] "
             f"({100 * d['relative']:+.1f} %, envelope {d['envelope_error']:.5g})")  # fmt: skip
-
-
-def paired(a: dict, b: dict, metric: str = "nav_ideal_error_mean") -> dict:
-    """``a``'s metric minus ``b``'s, paired per episode, with a 95 % t-interval."""
-    d = np.asarray(a["per_episode"][metric]) - np.asarray(b["per_episode"][metric])
-    m, ci = mean_ci(d)
-    return {"mean": m, "ci95": ci, "relative": m / b[metric], "error": a[metric],
-            "rate": a["broadcast_rate"], "reference_error": b[metric],
-            "reference_rate": b["broadcast_rate"]}  # fmt: skip
 
 
 if __name__ == "__main__":
