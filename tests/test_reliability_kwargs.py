@@ -408,6 +408,12 @@ def _cases() -> dict:
         "train.evaluate.evaluate": lambda: _call(_obj("train.evaluate.evaluate"), ["never"],
                                                  episodes=1, max_cycles=2),
         "train.evaluate.format_table": lambda: _call(_obj("train.evaluate.format_table"), {}),
+        "train.evaluate.best_analytic_return": lambda: _call(
+            _obj("train.evaluate.best_analytic_return"), {}, {}
+        ),
+        "train.evaluate.format_best_returns": lambda: _call(
+            _obj("train.evaluate.format_best_returns"), {}
+        ),
         "train.evaluate.main": lambda: _call(_obj("train.evaluate.main"), ["never"]),
         "train.evaluate.pareto_plot": lambda: _call(_obj("train.evaluate.pareto_plot"),
                                                     _results(), "never-written.png"),
