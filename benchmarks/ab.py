@@ -28,6 +28,11 @@ hits both sides. Printed: every pair and the median of each side.
   with acknowledgements, and with the dynamic rule natively), one process per tree: each
   printed as the same or DIFFERENT.
 
+``--patch FILE`` applies a patch (``git apply``) to the base's worktree: a lever's ceiling,
+measured without building it, against this tree as its peer (``--base HEAD --patch
+benchmarks/patches/no_channel_branches.patch --compile``: the kernel with every channel branch
+pruned, docs/speed.md).
+
 The measuring code is passed to each process as text, so it runs alike in a tree that does not
 have this file.
 """
@@ -286,6 +291,7 @@ def main(argv=None) -> dict:
                                  description=__doc__.split("\n\n")[0])  # fmt: skip
     ap.add_argument("--base", required=True, metavar="REF", help="the commit to compare with")
     ap.add_argument("--pairs", type=int, default=3, help="alternated pairs (3)")
+    ap.add_argument("--patch", metavar="FILE", help="apply this patch to the base (git apply)")
     what = ap.add_mutually_exclusive_group()
     what.add_argument("--compile", action="store_true", help="measure the cold compile instead")
     what.add_argument(
@@ -314,7 +320,11 @@ def main(argv=None) -> dict:
         subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", str(base),
                         args.base], check=True, capture_output=True)  # fmt: skip
         try:
-            print(f"benchmarks.ab: {args.base} in {base}; each measurement runs in a fresh "
+            if args.patch:
+                subprocess.run(["git", "-C", str(base), "apply", str(Path(args.patch).resolve())],
+                               check=True)  # fmt: skip
+            print(f"benchmarks.ab: {args.base}{' + ' + args.patch if args.patch else ''} in "
+                  f"{base}; each measurement runs in a fresh "
                   "process of each tree in turn"
                   + ("" if cold or args.digests
                      else " (first, the one-off compile of both trees: 1-3 min)"),

@@ -27,3 +27,16 @@ def test_the_one_copy_measurement_runs_in_a_tree_and_reports_positive_rates():
                         "env step, one copy (steps/s)",
                         "env step, one copy, the dynamic rule natively (steps/s)"}  # fmt: skip
     assert all(math.isfinite(v) and v > 0 for v in got.values())
+
+
+def test_the_shipped_ceiling_patches_still_apply_to_the_kernel():
+    # A patch that no longer applies would make `ab --patch` fail at once, with git's reason;
+    # this says which one before anyone waits for a worktree.
+    import subprocess
+
+    patches = sorted((ROOT / "benchmarks" / "patches").glob("*.patch"))
+    assert patches
+    for p in patches:
+        done = subprocess.run(["git", "-C", str(ROOT), "apply", "--check", str(p)],
+                              capture_output=True, text=True)  # fmt: skip
+        assert done.returncode == 0, (p.name, done.stderr)
