@@ -1,5 +1,5 @@
 """train.planner: the rollout is never worse than its base on its own cost, on fixed episodes;
-candidate sets; the ideal channel only."""
+candidate sets; under a channel its rollouts draw fresh futures, never the episode's own."""
 
 from __future__ import annotations
 
@@ -72,14 +72,211 @@ def test_broadcast_then_hold_sends_once_and_mutes_the_rest_of_the_period(base):
     assert again[0, 1] > 1, again
 
 
-def test_planner_refuses_a_channel_and_a_hold_without_threshold():
+def test_planner_refuses_samples_without_a_channel_and_a_hold_without_threshold():
     from navenv.triggers import make_trigger
 
-    p = PL.RolloutPlanner(make_trigger("event:0.1"), 0.02)
-    with pytest.raises(InvalidArgumentError, match="ideal channel"):
-        evaluate([p], 2, 10**6, channel="delay:0.01", **FAST)
+    p = PL.RolloutPlanner(make_trigger("event:0.1"), 0.02, samples=2)
+    with pytest.raises(InvalidArgumentError, match="samples: the ideal channel"):
+        evaluate([p], 2, 10**6, **FAST)
+    for bad in (0, 1.5, True):
+        with pytest.raises(InvalidArgumentError, match="samples: expected a positive int"):
+            PL.RolloutPlanner(make_trigger("event:0.1"), 0.02, samples=bad)
     with pytest.raises(InvalidArgumentError, match="gap-threshold or the dynamic"):
         PL.RolloutPlanner(make_trigger("periodic:0.5"), 0.02, hold=True)
+
+
+def test_under_a_channel_the_rollouts_draw_fresh_futures_not_the_episodes_own():
+    # Every channel draw hashes the copy's channel seed (CI row 0): changing the live copies'
+    # seed changes their future, and must not change what the planner sees of it. The planner's
+    # own stream decides its futures: another stream gives other costs, the same one the same.
+    from navenv import ncs_v0
+    from navenv.triggers import make_trigger
+
+    trig = make_trigger("event:0.05")
+    core = ncs_v0.batched_env(num_envs=2, action_mode="broadcast", trigger=trig,
+                              channel="delay:0.05+bernoulli:0.3+acks", **FAST)
+    core.reset(seed=5)
+    for _ in range(3):
+        core.step(np.zeros((2, 4), dtype=np.int64))
+    planner = PL.RolloutPlanner(trig, 0.02, samples=3, threads=1).bind(core)
+
+    def costs(stream, live_seed=None):
+        if live_seed is not None:
+            core.state.CI[0] = live_seed
+        planner.reset(seed=stream)
+        return planner.candidate_costs()[1]
+
+    first = costs(1)
+    assert first.shape == (2, 16) and np.isfinite(first).all()
+    np.testing.assert_array_equal(costs(1, live_seed=[123, 456]), first)
+    assert not np.array_equal(costs(2), first)
+    # The mean over the futures: one future per planner gives other costs than three.
+    one = PL.RolloutPlanner(trig, 0.02, samples=1, threads=1).bind(core)
+    one.reset(seed=1)
+    assert not np.allclose(one.candidate_costs()[1], first)
+
+
+def test_the_screen_keeps_only_improvements_that_clear_z_standard_errors():
+    from navenv.triggers import make_trigger
+
+    p = PL.RolloutPlanner(make_trigger("event:0.1"), 0.02, samples=4, z=2.0)
+    follow = np.array([1.0, 2.0, 3.0, 4.0])
+    cost = np.stack([follow, follow - 0.5, follow - np.array([3, -3, 3, -3]) * 0.2,
+                     follow + 1.0])[None]  # (1 copy, 3 candidates + 1, 4 futures)
+    out = p.screen(cost)
+    # A steady gain of 0.5 clears any z; a gain of 0 +- 0.6 does not; a loss never does.
+    assert out[0, 0] == 2.5 and out[0, 1] == 2.0 and np.isinf(out[0, 2:]).all(), out
+    np.testing.assert_array_equal(PL.RolloutPlanner(make_trigger("event:0.1"), 0.02,
+                                                    samples=4).screen(cost), cost.mean(axis=2))
+    with pytest.raises(InvalidArgumentError, match="z: a standard error needs samples >= 2"):
+        PL.RolloutPlanner(make_trigger("event:0.1"), 0.02, z=2.0)
+    with pytest.raises(InvalidArgumentError, match="z: expected a finite number"):
+        PL.RolloutPlanner(make_trigger("event:0.1"), 0.02, samples=2, z=-1.0)
+
+
+def test_a_forced_packet_is_numbered_apart_so_later_packets_meet_the_same_fates():
+    # Two copies of one state, one forcing agent 0 at the decision instant: after the period
+    # the packet counters of agent 0's links differ only by what the base sent in it, not by
+    # the forced packet.
+    from navenv import ncs_v0
+    from navenv.simulator import channel_rows
+    from navenv.triggers import make_trigger
+
+    trig = make_trigger("periodic:10")  # the base sends nothing in the period
+    core = ncs_v0.batched_env(num_envs=1, action_mode="broadcast", trigger=trig,
+                              channel="delay:0.05+bernoulli:0.3", **FAST)
+    core.reset(seed=5)
+    core.step(np.zeros((1, 4), dtype=np.int64))
+    planner = PL.RolloutPlanner(trig, 0.02, max_changed=1, threads=1).bind(core)
+    rows = channel_rows(core.state, core.network).ints("count")
+    before = core.state.CI[rows, 0].copy()
+    tiled = PL._tile(core.state, np.array([0]), 2)
+    force = np.zeros((4, 2), dtype=bool)
+    force[0, 1] = True
+    shifted = planner._number_apart(tiled, force)
+    out0 = core.network.graph.src == 0
+    assert (tiled.CI[rows][out0, 1] == before[out0] + PL._APART).all()
+    from navenv.simulator import Counters, advance
+
+    advance(core.network, tiled, core.cfg.substeps_per_decision, core.cfg.substep, trig,
+            force=force, counters=Counters.zeros(4, 2))
+    tiled.CI[shifted[0]] -= (PL._APART + 1) * shifted[1]
+    np.testing.assert_array_equal(tiled.CI[rows, 1], tiled.CI[rows, 0])
+    np.testing.assert_array_equal(tiled.CI[rows, 0], before)
+
+
+def _in_flight_core(channel="delay:0.05+bernoulli:0.3+acks"):
+    """A core whose latest packet on some link is in flight at a decision instant, and where:
+    (link, copy)."""
+    from navenv import ncs_v0
+    from navenv.simulator import channel_rows
+    from navenv.triggers import make_trigger
+
+    trig = make_trigger("event:0.03")
+    core = ncs_v0.batched_env(num_envs=2, action_mode="broadcast", trigger=trig, channel=channel,
+                              **FAST)  # fmt: skip
+    core.reset(seed=3)
+    rows = channel_rows(core.state, core.network)
+    for _ in range(20):
+        core.step(np.zeros((2, 4), dtype=np.int64))
+        ln = core.state.CI[rows.ints("length")]
+        if (ln > 0).any():
+            e, b = (int(v[0]) for v in np.nonzero(ln > 0))
+            return core, trig, rows, e, b
+    raise AssertionError("no packet in flight at a decision instant")
+
+
+@pytest.mark.parametrize("causal", [True, False])
+def test_a_causal_planner_cannot_tell_a_packet_in_flight_from_a_lost_one(causal):
+    # The same state twice, the second with the latest packet of one link lost instead of in
+    # flight: a causal planner's rollouts re-draw that fate, so its costs are the same to the
+    # bit; one that keeps the episode's fates (causal=False) sees the difference.
+    from train.planner import RolloutPlanner
+
+    core, trig, rows, e, b = _in_flight_core()
+    planner = RolloutPlanner(trig, 0.02, samples=3, max_changed=1, causal=causal,
+                             threads=1).bind(core)  # fmt: skip
+    planner.reset(seed=9)
+    queued = planner.sample_costs()[1]
+    ln = rows.ints("length").start + e
+    core.state.CI[ln, b] -= 1  # the packet is lost, so it is no longer queued
+    planner.reset(seed=9)
+    lost = planner.sample_costs()[1]
+    assert np.array_equal(queued, lost) == causal
+
+
+def test_forced_broadcasts_are_counted_by_what_their_receivers_held():
+    core, trig, rows, e, b = _in_flight_core()
+    planner = PL.RolloutPlanner(trig, 0.02, samples=2, threads=1).bind(core)
+    i = int(core.network.graph.src[e])
+    actions = np.zeros((2, 4), dtype=np.int64)
+    actions[b, i] = 1
+
+    def tally():
+        before = dict(planner.forced)
+        planner._tally_forced(actions)
+        return {k: planner.forced[k] - before[k] for k in before}
+
+    first = tally()
+    assert sum(first[k] for k in ("current", "in_flight", "lost")) == 1
+    core.state.CI[rows.ints("length").start + e, b] -= 1  # that packet is lost instead
+    assert tally() == {"current": 0, "in_flight": 0, "lost": 1, "lost_recent": 1}
+    assert first["lost"] == 1 or first["in_flight"] == 1
+
+
+def test_the_redraw_queues_an_in_flight_packet_with_probability_one_minus_p():
+    from navenv import _build
+
+    core, trig, rows, e, b = _in_flight_core()
+    planner = PL.RolloutPlanner(trig, 0.02, samples=2, threads=1).bind(core)
+    planner.reset(seed=1)
+    st = core.state
+    K = 4000
+    tiled = PL._tile(st, np.array([b]), K)
+    before = int(st.CI[rows.ints("length").start + e, b])
+    planner._redraw_in_flight(tiled, 1, 1, K)
+    ln = tiled.CI[rows.ints("length").start + e]
+    assert set(np.unique(ln)) == {before - 1, before}
+    share = np.mean(ln == before)
+    assert abs(share - 0.7) < 4 * np.sqrt(0.21 / K), share
+    # A queued packet arrives one delay after its sender's last broadcast, with its value.
+    N, m = core.N, core.network.m
+    src = int(core.network.graph.src[e])
+    o = _build.pure.held_offsets(N, m, core.network.local_size)
+    slot = e * rows.cap + (int(st.CI[rows.ints("head").start + e, b]) + before - 1) % rows.cap
+    keep = ln == before
+    np.testing.assert_array_equal(tiled.CF[rows.floats("arrival").start + slot, keep],
+                                  st.H[o[2] + src, b] + 0.05)
+    np.testing.assert_array_equal(tiled.CF[rows.floats("value").start + slot * m, keep],
+                                  st.H[o[0] + src * m, b])
+
+
+def test_the_causal_planner_needs_constant_delays_and_bernoulli_losses():
+    from navenv import ncs_v0
+    from navenv.triggers import make_trigger
+
+    trig = make_trigger("event:0.1")
+    core = ncs_v0.batched_env(num_envs=1, action_mode="broadcast", trigger=trig,
+                              channel="uniform_delay:0,0.05+bernoulli:0.2", **FAST)
+    with pytest.raises(InvalidArgumentError, match="causal=False"):
+        PL.RolloutPlanner(trig, 0.02, samples=2).bind(core)
+    PL.RolloutPlanner(trig, 0.02, samples=2, causal=False).bind(core)
+
+
+def test_the_channel_planner_is_reproducible_and_improves_on_its_base():
+    from navenv.triggers import make_trigger
+
+    base = "dynamic:0.03,0.5,1,2,0.5,0.1"
+    chan = {"channel": "delay:0.05+bernoulli:0.3+acks", **FAST}
+    p = PL.RolloutPlanner(make_trigger(base), 0.025, samples=2, threads=1)
+    res = evaluate([p, f"{base}@native"], 3, 10**6, **chan)
+    again = evaluate([PL.RolloutPlanner(make_trigger(base), 0.025, samples=2, threads=1)], 3,
+                     10**6, **chan)  # fmt: skip
+    np.testing.assert_array_equal(again[p.name]["per_episode"]["nav_ideal_error_mean"],
+                                  res[p.name]["per_episode"]["nav_ideal_error_mean"])
+    assert p.name == "planner:0.025x2"
+    # Not guaranteed per episode (the cost is a sampled mean), but far on the mean here.
+    assert np.mean(_cost(res[p.name], 0.025)) < np.mean(_cost(res[f"{base}@native"], 0.025))
 
 
 @pytest.mark.parametrize("base", ["dynamic:0.02,0.5,1,2,0.5,0.1",

@@ -314,7 +314,9 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     env_kwargs = env_kwargs_from_args(args)
     if env_kwargs.get("channel"):
-        ap.error("--channel: the planner runs on the ideal channel only")
+        ap.error("--channel: imitation labels the ideal channel's deterministic planner only "
+                 "(under a channel its choices are sampled; see python -m train.planner "
+                 "--channel)")
     front = load_front(args.front or default_front_path(env_kwargs), env_kwargs)
     lam = args.lam if args.lam is not None else lam_for_rate(front, args.rate)
     entry = base_for(front, lam)
