@@ -135,14 +135,14 @@ def test_the_screen_keeps_only_improvements_that_clear_z_standard_errors():
 
 
 def test_a_forced_packet_is_numbered_apart_so_later_packets_meet_the_same_fates():
-    # Two copies of one state, one forcing agent 0 at the decision instant: after the period
-    # the packet counters of agent 0's links differ only by what the base sent in it, not by
-    # the forced packet.
+    # Two copies of one state, one forcing agent 0 at the decision instant, under a base that
+    # also sends in the period: afterwards each copy's packet numbers on agent 0's links have
+    # moved by the base's own packets only, as if the forced one had taken no number.
     from navenv import ncs_v0
-    from navenv.simulator import channel_rows
+    from navenv.simulator import Counters, advance, channel_rows
     from navenv.triggers import make_trigger
 
-    trig = make_trigger("periodic:10")  # the base sends nothing in the period
+    trig = make_trigger("event:0.002")  # the base sends several times a period
     core = ncs_v0.batched_env(num_envs=1, action_mode="broadcast", trigger=trig,
                               channel="delay:0.05+bernoulli:0.3", **FAST)
     core.reset(seed=5)
@@ -156,13 +156,14 @@ def test_a_forced_packet_is_numbered_apart_so_later_packets_meet_the_same_fates(
     shifted = planner._number_apart(tiled, force)
     out0 = core.network.graph.src == 0
     assert (tiled.CI[rows][out0, 1] == before[out0] + PL._APART).all()
-    from navenv.simulator import Counters, advance
-
+    counters = Counters.zeros(4, 2)
     advance(core.network, tiled, core.cfg.substeps_per_decision, core.cfg.substep, trig,
-            force=force, counters=Counters.zeros(4, 2))
-    tiled.CI[shifted[0]] -= (PL._APART + 1) * shifted[1]
-    np.testing.assert_array_equal(tiled.CI[rows, 1], tiled.CI[rows, 0])
-    np.testing.assert_array_equal(tiled.CI[rows, 0], before)
+            force=force, counters=counters)
+    PL._number_back(tiled, shifted)
+    sent = counters.bcount - force  # (N, copies): the base's own broadcasts
+    assert sent[0, 1] > 0, sent  # the forced copy's base sent after the forced packet
+    src = np.asarray(core.network.graph.src)
+    np.testing.assert_array_equal(tiled.CI[rows] - before[:, None], sent[src])
 
 
 def _in_flight_core(channel="delay:0.05+bernoulli:0.3+acks"):
@@ -244,11 +245,45 @@ def test_the_redraw_queues_an_in_flight_packet_with_probability_one_minus_p():
     src = int(core.network.graph.src[e])
     o = _build.pure.held_offsets(N, m, core.network.local_size)
     slot = e * rows.cap + (int(st.CI[rows.ints("head").start + e, b]) + before - 1) % rows.cap
-    keep = ln == before
-    np.testing.assert_array_equal(tiled.CF[rows.floats("arrival").start + slot, keep],
-                                  st.H[o[2] + src, b] + 0.05)
-    np.testing.assert_array_equal(tiled.CF[rows.floats("value").start + slot * m, keep],
-                                  st.H[o[0] + src * m, b])
+    # The same when the episode lost it: the re-draw writes the packet back itself.
+    st.CI[rows.ints("length").start + e, b] -= 1
+    st.CF[rows.floats("arrival").start + slot, b] = st.CF[rows.floats("value").start
+                                                          + slot * m, b] = np.nan  # fmt: skip
+    lost = PL._tile(st, np.array([b]), K)
+    planner.reset(seed=1)  # the same draws
+    planner._redraw_in_flight(lost, 1, 1, K)
+    assert np.array_equal(lost.CI[rows.ints("length").start + e], ln)
+    for copies in (tiled, lost):
+        keep = copies.CI[rows.ints("length").start + e] == before
+        np.testing.assert_array_equal(copies.CF[rows.floats("arrival").start + slot, keep],
+                                      st.H[o[2] + src, b] + 0.05)
+        np.testing.assert_array_equal(copies.CF[rows.floats("value").start + slot * m, keep],
+                                      st.H[o[0] + src * m, b])
+        assert (copies.CF[rows.floats("next")] > core._step_count[b] * core.cfg.decision_period
+                ).all()
+
+
+def test_a_packet_due_at_the_decision_instant_is_settled_not_re_drawn():
+    # A broadcast forced at one decision instant is due at the next one (the delay is one
+    # period): the episode has delivered or lost it by then, and the re-draw must leave it so.
+    from navenv import ncs_v0
+    from navenv.triggers import make_trigger
+
+    trig = make_trigger("periodic:10")  # silent between decisions
+    core = ncs_v0.batched_env(num_envs=4, action_mode="broadcast", trigger=trig,
+                              channel="delay:0.05+bernoulli:0.3", **FAST)
+    core.reset(seed=2)
+    planner = PL.RolloutPlanner(trig, 0.02, samples=2, threads=1).bind(core)
+    planner.reset(seed=0)
+    from navenv.simulator import channel_rows
+
+    rows = channel_rows(core.state, core.network)
+    for _ in range(30):
+        core.step(np.ones((4, 4), dtype=np.int64))
+        tiled = PL._tile(core.state, np.arange(4), 8)
+        ln = tiled.CI[rows.ints("length")].copy()
+        planner._redraw_in_flight(tiled, 4, 1, 8)
+        np.testing.assert_array_equal(tiled.CI[rows.ints("length")], ln)
 
 
 def test_the_causal_planner_needs_constant_delays_and_bernoulli_losses():

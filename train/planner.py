@@ -251,8 +251,7 @@ class RolloutPlanner(NativeBase, Policy):
                 xmax=cfg.divergence_bound, threads=self.threads)  # fmt: skip
         if saved is not None:
             tiled.Q[saved[0]] = saved[1]
-        if shifted is not None:
-            tiled.CI[shifted[0]] -= (_APART + 1) * shifted[1]
+        _number_back(tiled, shifted)
         c2 = Counters.zeros(N, tiled.B)
         if left > 1:
             advance(core.network, tiled, (left - 1) * nsub, cfg.substep, self.base,
@@ -271,15 +270,17 @@ class RolloutPlanner(NativeBase, Policy):
         The kernel decides a packet's loss when it is sent: a lost packet is never queued, so
         the state tells a lost packet from one in flight before any receiver could. A causal
         observer knows only that the packet was sent. So, in each rollout, the link's latest
-        packet, if it was sent less than one delay ago, is queued (arriving one delay after
-        it was sent, with the sender's value) with probability ``1 - p`` and absent otherwise,
-        whatever became of it in the episode."""
+        packet, if it is due after the instant (:meth:`_Latest.unsettled`), is queued (arriving
+        one delay after it was sent, with the sender's value) with probability ``1 - p`` and
+        absent otherwise, whatever became of it in the episode. Only the latest packet: an
+        earlier one still on its way on the same link (two sends within one delay) keeps the
+        episode's fate, since a lost one's value is nowhere in the state."""
         delay, p = self._in_flight
         L = _latest_packets(tiled, self._core.network, self._core.cfg.substep)
         E, cap, B = L.rows.E, L.rows.cap, tiled.B
         hd, ln, tl, queued = L.head, L.length, L.last_sent, L.queued
         arrival, sent, value = L.arrival, L.sent, L.value
-        window = (L.t[None] - tl < delay[:, None]) & (queued | L.stale)
+        window = L.unsettled(delay[:, None]) & (queued | L.stale)
         u = self._rng.random((n, 1, K, E))
         lost = (np.broadcast_to(u, (n, C, K, E)).reshape(B, E).T < p[:, None])
         drop = window & queued & lost
@@ -306,6 +307,8 @@ class RolloutPlanner(NativeBase, Policy):
         that force a broadcast would meet other futures than *follow* from then on, and the
         choice would go by luck. Numbered apart (``+ _APART`` for the decision period, then
         back), the packets after it meet the fates their numbers meet in the other candidates.
+        Acknowledgements are numbered as they come: a delivered forced packet shifts the fates
+        of the later acks on its link, which only bases that read acks feel.
         Returns the count rows and the forced links (E, copies) to shift back, or None."""
         if tiled.CI is None or not force.any():
             return None
@@ -332,15 +335,16 @@ class RolloutPlanner(NativeBase, Policy):
 
     def _tally_forced(self, actions: np.ndarray) -> None:
         """Count the forced broadcasts ``actions`` (B, N) by what the agent's receivers held:
-        all its latest value (``current``), else some wait for a packet in flight
-        (``in_flight``), else some latest packet was lost (``lost``; ``lost_recent`` of those
-        were sent less than the channel's largest delay ago, before any observer could know)."""
+        some latest packet was lost (``lost``; ``lost_recent`` of those would still have been
+        on their way at the channel's largest delay, so no observer could know yet), else some
+        wait for a packet in flight (``in_flight``), else all hold its latest value
+        (``current``)."""
         core = self._core
         net = core.network
         L = _latest_packets(core.state, net, core.cfg.substep)
         src = np.asarray(net.graph.src)
         lost_link = L.stale & ~L.queued
-        recent_link = lost_link & (L.t[None] - L.last_sent < core.cfg.channel.max_delay)
+        recent_link = lost_link & L.unsettled(core.cfg.channel.max_delay)
         per_agent = np.zeros((3, core.N, core.B), dtype=bool)
         for k, links in enumerate((lost_link, recent_link, L.queued)):
             np.logical_or.at(per_agent[k], src, links)
@@ -395,6 +399,13 @@ class _Latest:
     sent: np.ndarray  # (E, cap, B) the queue's send times
     arrival: np.ndarray  # (E, cap, B) and arrival times
     value: np.ndarray  # (E, cap, m, B) and values
+    tol: float = 0.0  # the kernel's time tolerance: a packet due by t + tol has been delivered
+
+    def unsettled(self, delay) -> np.ndarray:
+        """Where the latest packet, sent ``delay`` ago or later, would still be on its way: due
+        after the instant by the kernel's own test (it delivers what is due by ``t + tol``, so
+        a packet sent one decision period ago with a delay of one period is settled)."""
+        return self.last_sent + delay > self.t[None] + self.tol
 
 
 def _latest_packets(st: BatchState, net, substep: float) -> _Latest:
@@ -413,7 +424,16 @@ def _latest_packets(st: BatchState, net, substep: float) -> _Latest:
     queued = (ln > 0) & (np.take_along_axis(sent, last[:, None], axis=1)[:, 0] == tl)
     return _Latest(rows, st.kstep * substep, tl, own, stale, queued, hd, ln, sent,
                    st.CF[rows.floats("arrival")].reshape(E, cap, B),
-                   st.CF[rows.floats("value")].reshape(E, cap, m, B))
+                   st.CF[rows.floats("value")].reshape(E, cap, m, B),
+                   _build.pure.TIME_TOL_REL * substep)  # fmt: skip
+
+
+def _number_back(tiled: BatchState, shifted) -> None:
+    """Undo :meth:`RolloutPlanner._number_apart` after the decision period: the forced packet
+    took one number of its own range, so the link's next packet takes the number it would have
+    taken without it."""
+    if shifted is not None:
+        tiled.CI[shifted[0]] -= (_APART + 1) * shifted[1]
 
 
 def _in_flight_model(tables: tuple) -> tuple[np.ndarray, np.ndarray]:
