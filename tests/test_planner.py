@@ -383,3 +383,16 @@ def test_the_shipped_planner_file_belongs_to_the_shipped_front():
     from train.main import PLANNER_FILE, load_planner
 
     assert PLANNER_FILE.exists() and load_planner() is not None
+
+
+def test_the_rows_print_the_forced_broadcasts_only_where_a_channel_counted_them():
+    row = {"planner": "planner:0.02x16z2", "base": "event:0.1@native", "rate": 2.0,
+           "error": 0.05, "agent_decisions": 800,
+           "envelope_difference": {"mean": -0.01, "relative": -0.2, "ci95": [-0.02, -0.005],
+                                   "envelope_error": 0.05},
+           "forced": {"current": 3, "in_flight": 1, "lost": 6, "lost_recent": 2}}
+    text = PL.format_rows({"rows": [row]})
+    assert "10 forced broadcasts in 800 agent-decisions" in text
+    assert "lost the latest packet 6 (of which sent less than the largest delay ago: 2)" in text
+    quiet = PL.format_rows({"rows": [{**row, "forced": dict.fromkeys(row["forced"], 0)}]})
+    assert "forced" not in quiet and "-20.0%" in quiet
