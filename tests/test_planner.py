@@ -396,3 +396,10 @@ def test_the_rows_print_the_forced_broadcasts_only_where_a_channel_counted_them(
     assert "lost the latest packet 6 (of which sent less than the largest delay ago: 2)" in text
     quiet = PL.format_rows({"rows": [{**row, "forced": dict.fromkeys(row["forced"], 0)}]})
     assert "forced" not in quiet and "-20.0%" in quiet
+
+
+@pytest.mark.parametrize("flags", [["--samples", "4"], ["--z", "2"], ["--known-in-flight"]])
+def test_the_cli_refuses_channel_options_on_the_ideal_channel(flags, capsys):
+    with pytest.raises(SystemExit):
+        PL.main(["--episodes", "1", *flags])
+    assert f"{flags[0]}: only under --channel" in capsys.readouterr().err

@@ -291,13 +291,9 @@ class RolloutPlanner(NativeBase, Policy):
         sent[e_add, slot, b_add] = tl[e_add, b_add]
         value[e_add, slot, :, b_add] = L.own[e_add, :, b_add]
         ln = ln - drop + add
-        CF, CI, rows = tiled.CF, tiled.CI, L.rows
-        CI[rows.ints("length")] = ln
-        CF[rows.floats("sent")] = sent.reshape(E * cap, B)
-        CF[rows.floats("arrival")] = arrival.reshape(E * cap, B)
-        CF[rows.floats("value")] = value.reshape(E * cap * rows.m, B)
+        tiled.CI[L.rows.ints("length")] = ln
         head = np.take_along_axis(arrival, hd[:, None], axis=1)[:, 0]
-        CF[rows.floats("next")] = np.where(ln > 0, head, np.inf).min(axis=0)
+        tiled.CF[L.rows.floats("next")] = np.where(ln > 0, head, np.inf).min(axis=0)
 
     def _number_apart(self, tiled: BatchState, force: np.ndarray):
         """Under a channel, number each forced packet apart from the packets the base sends.
@@ -409,8 +405,9 @@ class _Latest:
 
 
 def _latest_packets(st: BatchState, net, substep: float) -> _Latest:
-    """Where each link's latest packet is: delivered, in flight or lost (views into ``st``,
-    except the reshaped queue arrays, which the caller writes back)."""
+    """Where each link's latest packet is: delivered, in flight or lost. The queue arrays are
+    views into ``st`` (its channel rows are C-contiguous, as :func:`_tile` makes them), so a
+    write to them is a write to the state."""
     rows = channel_rows(st, net)
     E, cap, m, B = rows.E, rows.cap, rows.m, st.B
     src = np.asarray(net.graph.src)
@@ -623,7 +620,15 @@ def main(argv=None) -> dict:
                     "train/fronts/<scenario>_planner.json)")
     args = ap.parse_args(argv)
     env_kwargs = env_kwargs_from_args(args)
-    samples = args.samples or (16 if env_kwargs.get("channel") else 1)
+    if not env_kwargs.get("channel"):
+        extra = [flag for flag, given in (("--samples", args.samples not in (None, 1)),
+                                          ("--z", bool(args.z)),
+                                          ("--known-in-flight", args.known_in_flight)) if given]
+        if extra:
+            ap.error(f"{', '.join(extra)}: only under --channel (the ideal channel has one "
+                     f"future per candidate)")
+    samples = args.samples if args.samples is not None else (
+        16 if env_kwargs.get("channel") else 1)
     z = args.z if args.z is not None else (2.0 if samples > 1 else 0.0)
     data = load_front(args.front or default_front_path(env_kwargs), env_kwargs)
     lams = args.lams or [lam_for_rate(data, r) for r in args.rates]
