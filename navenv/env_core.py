@@ -83,11 +83,13 @@ class ObservationLayout:
 
     @classmethod
     def build(cls, m: int, max_deg: int, observe_real: bool, observe_age: bool = False,
-              observe_comm_cost: bool = False, observe_acks: bool = False) -> ObservationLayout:
+              observe_comm_cost: bool = False, observe_acks: bool = False,
+              observe_ack_gap: bool = False) -> ObservationLayout:
         """The layout of an agent's observation for m outputs, ``max_deg`` neighbour slots and
         the optional fields (``navenv.observation.FIELDS``, in its order)."""
         options = {"observe_real": observe_real, "observe_age": observe_age,
-                   "observe_comm_cost": observe_comm_cost, "observe_acks": observe_acks}
+                   "observe_comm_cost": observe_comm_cost, "observe_acks": observe_acks,
+                   "observe_ack_gap": observe_ack_gap}
         fields = [(f.name, field_size(f, m, max_deg)) for f in FIELDS
                   if f.option is None or options[f.option]]  # fmt: skip
         slices, start = {}, 0
@@ -128,6 +130,8 @@ class NCSConfig:
     trigger: Trigger = field(default_factory=Never)
     #: The ``acked`` field (a channel with acknowledgements).
     observe_acks: bool = False
+    #: The ``ack_gap`` field (a channel with acknowledgements).
+    observe_ack_gap: bool = False
 
     @property
     def horizon(self) -> float:
@@ -139,7 +143,7 @@ class NCSConfig:
         "uncertainty", "omega", "decision_period", "substep", "horizon", "max_cycles",
         "action_mode", "eps_min", "eps_max", "comm_cost", "error_weight", "reward_scope",
         "observe_real", "x0_low", "x0_high", "x0_sampler", "divergence_bound", "channel",
-        "observe_age", "trigger", "observe_comm_cost", "observe_acks",
+        "observe_age", "trigger", "observe_comm_cost", "observe_acks", "observe_ack_gap",
     )  # fmt: skip
 
     @classmethod
@@ -206,11 +210,13 @@ class NCSConfig:
         channel = make_channel(kw.get("channel"))
         trigger.check_channel(channel)
         observe_acks = bool(kw.get("observe_acks", False))
-        if observe_acks and (channel is None or not channel.acks):
-            raise InvalidArgumentError(
-                f"observe_acks: needs a channel with acknowledgements, got channel={channel!r}; "
-                "add Acks() (channel='delay:0.05+bernoulli:0.3+acks')"
-            )
+        observe_ack_gap = bool(kw.get("observe_ack_gap", False))
+        for name, on in (("observe_acks", observe_acks), ("observe_ack_gap", observe_ack_gap)):
+            if on and (channel is None or not channel.acks):
+                raise InvalidArgumentError(
+                    f"{name}: needs a channel with acknowledgements, got channel={channel!r}; "
+                    "add Acks() (channel='delay:0.05+bernoulli:0.3+acks')"
+                )
         sampler = kw.get("x0_sampler")
         if sampler is not None and not callable(sampler):
             raise ArgumentTypeError(
@@ -222,7 +228,7 @@ class NCSConfig:
             comm_cost=comm_cost, comm_cost_range=comm_range,
             error_weight=number(kw.get("error_weight", 1.0), "error_weight", allow_zero=True),
             reward_scope=scope, observe_real=bool(kw.get("observe_real", False)),
-            channel=channel, observe_acks=observe_acks,
+            channel=channel, observe_acks=observe_acks, observe_ack_gap=observe_ack_gap,
             observe_age=bool(kw.get("observe_age", False)),
             observe_comm_cost=bool(kw.get("observe_comm_cost", False)),
             x0_low=x0_low, x0_high=x0_high, x0_sampler=sampler,
@@ -424,7 +430,7 @@ class NCSCore:
         self.max_deg = max(1, g.max_in_neighbours)
         self.layout = ObservationLayout.build(self.m, self.max_deg, self.cfg.observe_real,
                                               self.cfg.observe_age, self.cfg.observe_comm_cost,
-                                              self.cfg.observe_acks)
+                                              self.cfg.observe_acks, self.cfg.observe_ack_gap)
         self._lay = local_layout(self.n, self.m, self.p)
         self._d = self._lay["size"].stop
         # Padded in-neighbour link table (N, max_deg) and its mask.
@@ -524,8 +530,9 @@ class NCSCore:
         channel = self.cfg.channel
         links = self.network.graph.num_links if channel is not None else 0
         acks = links if channel is not None and channel.acks else 0
+        acked_values = links * self.m if self.cfg.observe_ack_gap else 0
         return (self.N * self._d + 2 * self.N * self.m + 1 + links * (self.m + 1) + acks
-                + int(self.cfg.observe_comm_cost))
+                + acked_values + int(self.cfg.observe_comm_cost))
 
     def eps_from_action(self, a: np.ndarray) -> np.ndarray:
         """Threshold for action ``a`` in [-1, 1]: log-uniform on [eps_min, eps_max],
@@ -697,6 +704,9 @@ class NCSCore:
             self._diverged = np.zeros(self.B, dtype=bool)
             self._truncated = np.zeros(self.B, dtype=bool)
             self._step_count = np.zeros(self.B, dtype=np.int64)
+            if self.cfg.observe_ack_gap:
+                # Filled below: the t = 0 broadcasts are common knowledge, acknowledged at once.
+                self._acked_value = np.zeros((net.graph.num_links, self.m, self.B))
         else:
             st = self.state
             st.X[:, idx] = fresh.X
@@ -725,6 +735,7 @@ class NCSCore:
         c = Counters.zeros(self.N, self.B)
         advance(net, self.state, 0, self.cfg.substep, Never(), force=force, counters=c)
         self._total_bcast[:, idx] += c.bcount[:, idx]
+        self._track_acked_values()
 
     def _draw_prices(self, idx) -> None:
         rng_range = self.cfg.comm_cost_range
@@ -793,6 +804,26 @@ class NCSCore:
         acked = self._acked_links()[self._ack_link] * self._nb_mask[:, :, None]
         return np.moveaxis(acked, -1, 0)
 
+    def _track_acked_values(self) -> None:
+        """With ``observe_ack_gap``: on every link whose latest packet is acknowledged by now,
+        the sender's newest acknowledged value becomes its latest broadcast. Read at decision
+        instants only, so an ack overtaken by a newer packet before the next instant goes
+        unseen and the value kept is older: what the sender can know, never more. Idempotent
+        (an auto-reset calls it again after the step did)."""
+        if not self.cfg.observe_ack_gap:
+            return
+        N, m, B = self.N, self.m, self.B
+        own = self.state.H[: N * m].reshape(N, m, B)[self._link_src]  # (E, m, B)
+        np.copyto(self._acked_value, own, where=self._acked_links()[:, None, :])
+
+    def _ack_gaps(self) -> np.ndarray:
+        """(B, N, max_deg * m): ``y_s`` minus the agent's newest value acknowledged by the
+        in-neighbour of each slot, on the agent's out-link to it (0 padding)."""
+        ys = np.einsum("imn,inb->imb", self._C, self._view("x_s"))  # (N, m, B)
+        gap = ys[:, None] - self._acked_value[self._ack_link]  # (N, max_deg, m, B)
+        gap = np.clip(gap, -OBS_CLIP, OBS_CLIP) * self._nb_mask[:, :, None, None]
+        return np.moveaxis(gap, -1, 0).reshape(self.B, self.N, -1)
+
     def _ages(self) -> np.ndarray:
         """(B, N, max_deg): seconds since each held in-neighbour value was sent (0 padding)."""
         st = self.state
@@ -814,6 +845,7 @@ class NCSCore:
             "age": self._ages,
             "comm_cost": lambda: np.minimum(self.comm_cost, OBS_CLIP)[:, None, None],
             "acked": self._acked,
+            "ack_gap": self._ack_gaps,
         }
 
     def _write_python_fields(self, obs: np.ndarray, copies=None) -> None:
@@ -1005,6 +1037,7 @@ class NCSCore:
              self._truncated, self._rho, self._ys_max),
             (obs, fl, it, fg, done), self._consts,
         )  # fmt: skip
+        self._track_acked_values()
         self._write_python_fields(obs)
         return obs, (fl, it, fg), done, ended
 
@@ -1065,6 +1098,9 @@ class NCSCore:
             parts += [st.H[o_held:o_held + E * m], t - sent]
             if self._ack_link is not None:
                 parts.append(self._acked_links())
+            if self.cfg.observe_ack_gap:
+                # The senders' newest acknowledged values (link order), behind ``ack_gap``.
+                parts.append(self._acked_value.reshape(-1, self.B))
         if self.cfg.observe_comm_cost:
             parts.append(self.comm_cost[None, :])
         out = np.concatenate(parts, axis=0).T

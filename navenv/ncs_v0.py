@@ -117,7 +117,9 @@ class NCSParallelEnv(ParallelEnv):
     as in threshold mode and a force component: above 0 the agent broadcasts at the decision
     instant as well (a re-send, which threshold mode cannot express: the gap is 0 just after a
     broadcast). With a channel ``...+acks`` and ``observe_acks=True`` the agent sees which
-    neighbours have acknowledged its latest value.
+    neighbours have acknowledged its latest value; with ``observe_ack_gap=True``, how far its
+    output has moved from the newest value each of them has acknowledged (what a receiver that
+    lost the latest packets may still hold).
 
     Observation Space
     -----------------
@@ -191,7 +193,8 @@ class NCSParallelEnv(ParallelEnv):
     ``eps_max`` (2.0); ``comm_cost`` (0.5, or a pair ``(lo, hi)``: each episode draws its
     price log-uniformly, ``reset(options={"comm_cost": c})`` fixes it), ``observe_comm_cost``
     (False), ``error_weight`` (1.0), ``reward_scope``; ``observe_real`` (False); ``channel``
-    (None), ``observe_age`` (False); ``trigger`` (broadcast mode's base trigger, run by the
+    (None), ``observe_age`` (False), ``observe_acks`` and ``observe_ack_gap`` (False, a channel
+    with acks); ``trigger`` (broadcast mode's base trigger, run by the
     integrator with located events; an action 1 adds a broadcast to it; default none);
     ``x0_low``, ``x0_high``, ``x0_sampler``; ``divergence_bound``; ``render_mode``.
 

@@ -9,7 +9,8 @@ the ``compiled`` fields, in this order) and the table in ``navenv.ncs_v0``'s doc
 A new field is one :class:`Field` here plus its writer: a line of
 ``_env_kernel._write_observations`` for a compiled field (the kernel computes it from the
 integrator state), or an entry of ``NCSCore._python_fields`` for one written by numpy after the
-compiled writer (``age``, ``comm_cost`` and ``acked``, which need state the kernel does not take).
+compiled writer (``age``, ``comm_cost``, ``acked`` and ``ack_gap``, which need state the kernel
+does not take).
 """
 
 from __future__ import annotations
@@ -67,6 +68,9 @@ FIELDS = (
           option="observe_comm_cost", compiled=False),
     Field("acked", "D", "1 where the neighbour has acknowledged the agent's latest value, "
           "zero-padded", "unit", option="observe_acks", compiled=False),
+    Field("ack_gap", "D m", "``y_s`` minus the agent's newest value known (at a decision instant) "
+          "to be acknowledged by the neighbour, zero-padded", "output", option="observe_ack_gap",
+          compiled=False),
 )  # fmt: skip
 
 

@@ -158,6 +158,90 @@ def test_the_acked_field_and_state_follow_the_links():
         assert flags[k] == (0.0 if (s, r) in ((0, 1), (1, 0)) else 1.0)
 
 
+def _forced_once(core, at: int, steps: int):
+    """Observations of copy 0 over ``steps`` steps at the largest threshold (no event fires
+    with ``eps_max=QUIET``), every agent forced
+    to broadcast at the decision instant of step ``at`` only."""
+    a = np.ones((core.B, core.N, 2), dtype=np.float32)
+    out = []
+    for k in range(steps):
+        a[..., 1] = 1.0 if k == at else -1.0
+        obs, *_ = core.step(a)
+        out.append(obs[0])
+    return out
+
+
+def test_the_ack_gap_holds_the_old_value_until_the_ack_is_back():
+    # delay 0.05 each way, no loss: the ack of a packet sent at a decision instant is back two
+    # decisions later; until then the gap is to the value acknowledged before.
+    core = NCSCore(1, action_mode="threshold_force", channel="delay:0.05+acks",
+                   observe_acks=True, observe_ack_gap=True, max_cycles=20,
+                   eps_max=QUIET)  # fmt: skip
+    obs, _ = core.reset(seed=1)
+    L = core.layout
+    assert np.all(obs[0][:, L["ack_gap"]] == 0.0)  # t = 0: the initial values are known
+    mask = obs[0][:, L["neighbour_mask"]].astype(bool)
+    ys0 = obs[0][:, L["y_s"]]
+    seen = _forced_once(core, at=2, steps=6)
+    for k, o in enumerate(seen):
+        gap, ack_gap = o[:, L["gap"]], o[:, L["ack_gap"]]
+        if k == 2:  # sent at the instant that began this step, not acknowledged yet
+            assert not o[:, L["acked"]].any()
+            want = (o[:, L["y_s"]] - ys0)[:, [0] * core.max_deg]
+        else:  # every value acknowledged: the gap to it is the event trigger's gap
+            assert np.array_equal(o[:, L["acked"]].astype(bool), mask)
+            want = gap[:, [0] * core.max_deg]
+        np.testing.assert_allclose(ack_gap, np.where(mask, want, 0.0), rtol=0, atol=1e-6)
+
+
+def test_the_ack_gap_on_a_dead_link_keeps_the_initial_value_and_is_in_the_state():
+    ch = C.BernoulliLoss({(0, 1): 1.0}) + C.Acks()
+    core = NCSCore(2, action_mode="threshold_force", channel=ch, observe_acks=True,
+                   observe_ack_gap=True, max_cycles=4, eps_max=QUIET)  # fmt: skip
+    obs, _ = core.reset(seed=0)
+    L = core.layout
+    ys0 = obs[:, :, L["y_s"]]
+    seen = _forced_once(core, at=1, steps=3)
+    o = seen[-1]
+    acked, ack_gap = o[:, L["acked"]], o[:, L["ack_gap"]]
+    # The links of the test above: agent 0 never hears back from 1, nor 1 from 0.
+    assert acked[0, 0] == 0 and acked[1, 0] == 0 and acked[1, 1] == 1
+    np.testing.assert_allclose(ack_gap[[0, 1], [0, 0]], (o[:, L["y_s"]] - ys0[0])[[0, 1], 0],
+                               rtol=0, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(ack_gap[1, 1], o[1, L["gap"]][0], rtol=0, atol=1e-6)
+    assert not np.allclose(ack_gap[0, 0], o[0, L["gap"]][0])  # 0 did broadcast since t = 0
+    # The state ends with the senders' newest acknowledged values, in link order.
+    state = core.state_array()
+    assert state.shape == (2, core.state_dim)
+    E = core.network.graph.num_links
+    np.testing.assert_array_equal(state[0, -E:], core._acked_value[:, 0, 0].astype(np.float32))
+    links = C.links(core.network)
+    assert state[0, -E + links.index((0, 1))] == np.float32(ys0[0, 0, 0])
+    # An auto-reset starts the copy's values afresh: every gap 0 at its t = 0.
+    a = np.ones((2, core.N, 2), dtype=np.float32)
+    obs, _, _, _, info = core.step(a)
+    assert info["_final"].all() and np.abs(info["final_observation"][..., L["ack_gap"]]).max() > 0
+    assert np.all(obs[..., L["ack_gap"]] == 0.0)
+
+
+def test_the_ack_gap_changes_no_other_number():
+    rng = np.random.default_rng(4)
+    plain, gapped = (_core(B=2, observe_ack_gap=on) for on in (False, True))
+    o1, _ = plain.reset(seed=9)
+    o2, _ = gapped.reset(seed=9)
+    keep = np.r_[tuple(np.arange(gapped.layout.size)[gapped.layout[f]]
+                       for f in plain.layout.names)]  # fmt: skip
+    for _ in range(60):
+        a = _pairs(2, 4, rng)
+        o1, r1, *_ = plain.step(a)
+        o2, r2, *_ = gapped.step(a)
+        assert np.array_equal(o1, o2[..., keep]) and np.array_equal(r1, r2)
+    E = gapped.network.graph.num_links
+    assert np.array_equal(plain.state_array(), gapped.state_array()[:, :-E])
+    with pytest.raises(InvalidArgumentError, match="observe_ack_gap"):
+        NCSCore(1, observe_ack_gap=True, channel=LOSSY)
+
+
 def test_force_minus_one_is_threshold_mode_bit_for_bit_and_force_broadcasts():
     rng = np.random.default_rng(1)
     plain = NCSCore(2, channel=LOSSY + "+acks", max_cycles=40)
@@ -179,7 +263,7 @@ def test_force_minus_one_is_threshold_mode_bit_for_bit_and_force_broadcasts():
 def test_same_seed_same_episode_bit_for_bit_under_acks():
     runs = []
     for _ in range(2):
-        core = _core()
+        core = _core(observe_ack_gap=True)
         obs, _ = core.reset(seed=11)
         rng = np.random.default_rng(3)
         out = [obs]
@@ -207,7 +291,7 @@ def test_threshold_force_actions_are_checked():
 
 def test_conformance_checkers_pass_in_threshold_force_mode_with_acks():
     kw = {"action_mode": "threshold_force", "channel": LOSSY + "+acks", "observe_acks": True,
-          "max_cycles": 30}
+          "observe_ack_gap": True, "max_cycles": 30}
     parallel_api_test(navenv.parallel_env(**kw), num_cycles=40)
     parallel_seed_test(lambda: navenv.parallel_env(**kw))
     from gymnasium.utils.env_checker import check_env
@@ -224,7 +308,8 @@ def test_torchrl_specs_hold_the_acks_and_the_pair_actions():
     from navenv.torchrl import GROUP, NCSTorchRLEnv
 
     env = NCSTorchRLEnv(2, seed=0, action_mode="threshold_force", channel=LOSSY + "+acks",
-                        observe_acks=True, return_state=True, max_cycles=6)  # fmt: skip
+                        observe_acks=True, observe_ack_gap=True, return_state=True,
+                        max_cycles=6)  # fmt: skip
     check_env_specs(env, seed=1)
     td = env.rollout(8, break_when_any_done=False)
     assert env.full_action_spec[GROUP, "action"].shape == (2, 4, 2)
@@ -239,17 +324,23 @@ def test_a_consensus_ring_runs_the_resend_rule_natively():
     assert not m["diverged"] and m["packets_lost"] > 0
 
 
-def test_the_shipped_lossy_front_is_current_and_searched_the_resend_rule():
+def test_the_shipped_lossy_front_is_current_and_searched_every_default_space():
     from train import front as F
+    from train.families import default_spaces
 
     env = {"scenario": "paper", "channel": LOSSY + "+acks"}
     path = F.default_front_path(env)
     data = F.load_front(path, env)
-    assert "resend@native" in data["training"]["spaces"]
+    # Every default space was searched, in the file's own search or in its warm starts'.
+    searched, record = set(), data
+    while record:
+        searched |= set(record["training"]["spaces"])
+        record = record.get("warm_start")
+    assert set(default_spaces(env)) <= searched
+    assert {"resend@native", "gated@threshold_force"} <= searched
     with pytest.raises(F.StaleFrontError, match="channel"):
         F.load_front(path, {"scenario": "paper", "channel": LOSSY})
-    # Without acks the default spaces leave the re-sending rule out; with them it is in.
-    from train.families import default_spaces
-
-    assert "resend@native" not in default_spaces({"channel": LOSSY})
-    assert "resend@native" in default_spaces(env)
+    # Without acks the default spaces leave the re-sending rules out; with them they are in.
+    for label in ("resend@native", "gated@threshold_force"):
+        assert label not in default_spaces({"channel": LOSSY})
+        assert label in default_spaces(env)

@@ -14,7 +14,7 @@ from navenv import observation as O
 from navenv.env_core import NCSCore, ObservationLayout
 
 ALL = {"observe_real": True, "observe_age": True, "observe_comm_cost": True, "observe_acks": True,
-       "channel": "delay:0.05+bernoulli:0.3+acks"}
+       "observe_ack_gap": True, "channel": "delay:0.05+bernoulli:0.3+acks"}
 
 
 def test_the_layout_is_the_declaration_in_order():
