@@ -34,6 +34,7 @@ is not a threshold). ``Centralized`` needs the privileged global state.
 from __future__ import annotations
 
 import warnings
+from typing import ClassVar
 
 import numpy as np
 
@@ -50,6 +51,7 @@ __all__ = [
     "DecayingTrigger",
     "DynamicTrigger",
     "EventTrigger",
+    "GatedResend",
     "Never",
     "Periodic",
     "Random",
@@ -68,7 +70,11 @@ def _fmt(v: float) -> str:
 def _named_params(family: str, trigger: T.Trigger) -> tuple[tuple, str]:
     """The parameters (shared: floats; per agent: tuples) and the policy name of ``trigger``
     in the grammar of ``agents.spec`` (per-agent groups separated by ``/``)."""
-    values = [getattr(trigger, k) for k in trigger.PARAMS]
+    return _named_values(family, [getattr(trigger, k) for k in trigger.PARAMS])
+
+
+def _named_values(family: str, values: list) -> tuple[tuple, str]:
+    """:func:`_named_params` of parameter values (numbers, or one per agent)."""
     if all(np.ndim(v) == 0 for v in values):
         params = tuple(float(v) for v in values)
         return params, f"{family}:" + ",".join(_fmt(v) for v in params)
@@ -159,16 +165,26 @@ def with_force(eps_action: np.ndarray, force: np.ndarray) -> np.ndarray:
     return np.stack([eps_action, np.where(force, 1.0, -1.0)], axis=-1).astype(np.float32)
 
 
-def unacked_after(obs: np.ndarray, layout, timeout: float) -> np.ndarray:
+def unacked_after(obs: np.ndarray, layout, timeout, min_gap=None) -> np.ndarray:
     """(B, N) bool: some neighbour has not acknowledged the agent's latest value and
     ``timeout`` seconds have passed since it was sent (the re-sending rule at a decision
-    instant; needs the ``acked`` field, ``observe_acks=True``)."""
-    if "acked" not in layout.names:
-        raise PolicyModeError("the re-sending rule reads the acked field: make the env with "
-                              "observe_acks=True and a channel with acks")  # fmt: skip
+    instant; needs the ``acked`` field, ``observe_acks=True``). With ``min_gap``, only a
+    neighbour whose ``ack_gap`` (``observe_ack_gap=True``) is at least ``min_gap`` in the
+    inf-norm counts: the agent has moved that far from the newest value it has acknowledged.
+    ``timeout`` and ``min_gap`` are numbers, or (N,) or (B, N) arrays."""
+    need = ["acked"] + ([] if min_gap is None else ["ack_gap"])
+    absent = [f for f in need if f not in layout.names]
+    if absent:
+        flags = " and ".join(f"observe_{'acks' if f == 'acked' else f}=True" for f in need)
+        raise PolicyModeError(f"the re-sending rule reads the field(s) {absent}: make the env "
+                              f"with {flags} and a channel with acks")  # fmt: skip
     missing = (obs[..., layout["acked"]] < 0.5) & (obs[..., layout["neighbour_mask"]] > 0.5)
+    if min_gap is not None:
+        B, N, D = missing.shape
+        gap = np.abs(obs[..., layout["ack_gap"]]).reshape(B, N, D, -1).max(axis=-1)
+        missing &= gap >= np.asarray(min_gap, dtype=np.float64)[..., None]
     since = obs[..., layout["time_since_broadcast"]][..., 0]
-    return missing.any(axis=-1) & (since >= timeout - 1e-6)
+    return missing.any(axis=-1) & (since >= np.asarray(timeout) - 1e-6)
 
 
 class EventTrigger(TriggerPolicy):
@@ -270,6 +286,57 @@ class CombinedTrigger(TriggerPolicy):
                 "thresholds are clipped to [eps_min, eps_max]",
                 stacklevel=3,
             )
+
+
+class GatedResend(CombinedTrigger):
+    """The combined threshold held at decision instants, plus a re-send at a decision instant
+    where a neighbour has not acknowledged the agent's latest value ``timeout`` seconds after it
+    was sent *and* the agent's output has moved at least ``eps_r`` (inf-norm) from the newest
+    value that neighbour has acknowledged (:func:`unacked_after` with ``min_gap``).
+
+    The analytic counterpart of a learned re-sender that reads the same fields: a missing ack
+    means a lost packet only about half the time under loss each way, and a re-send pays only
+    where the receiver's value is far from the agent's. ``threshold_force`` mode only; it reads
+    ``acked`` and ``ack_gap``, so its env needs :attr:`ENV_KWARGS` (``train.evaluate`` and
+    ``train.tune`` add them).
+    """
+
+    family = "gated"
+    #: The env settings the rule reads (beside ``action_mode="threshold_force"``).
+    ENV_KWARGS: ClassVar[dict] = {"observe_acks": True, "observe_ack_gap": True}
+
+    def __init__(self, c0, c1, alpha, sigma, timeout, eps_r) -> None:
+        super().__init__(c0, c1, alpha, sigma)
+        for name, v in (("timeout", timeout), ("eps_r", eps_r)):
+            for x in np.atleast_1d(v):
+                number(x, name, allow_zero=True)
+        self.timeout, self.eps_r = timeout, eps_r
+        self.params, self.name = _named_values(self.family, [
+            *(getattr(self.trigger, k) for k in T.Combined.PARAMS), timeout, eps_r])
+        self.modes = ("threshold_force",)
+        self.preferred_mode = "threshold_force"
+
+    def _mode_hint(self, mode: str) -> str:
+        return ": it forces re-sends beside its threshold (train.evaluate runs it so by itself)"
+
+    def _check_binding(self, b: Binding) -> None:
+        super()._check_binding(b)
+        absent = [f for f in ("acked", "ack_gap") if f not in b.layout.names]
+        if absent:
+            raise PolicyModeError(f"policy {self.name!r} reads the fields {absent}: make the env "
+                                  "with observe_acks=True, observe_ack_gap=True and a channel "
+                                  "with acks")  # fmt: skip
+        for name in ("timeout", "eps_r"):
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if v.ndim and v.size != b.N:
+                raise PolicyModeError(f"policy {self.name!r}: {name} has {v.size} values for "
+                                      f"{b.N} agents")  # fmt: skip
+
+    def _act(self, obs, state):
+        b = self.binding
+        eps = np.clip(self.thresholds(obs), b.eps_min, b.eps_max)
+        return with_force(b.action_from_eps(eps),
+                          unacked_after(obs, b.layout, self.timeout, self.eps_r))
 
 
 class DynamicTrigger(TriggerPolicy):

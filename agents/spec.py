@@ -16,6 +16,12 @@ Grammar (numbers in Python float syntax)::
                                                                and a re-send of a value not
                                                                acknowledged after TIMEOUT s
                                                                (a channel with acks; native)
+    gated:C0,C1,ALPHA,SIGMA,TIMEOUT,EPS_R
+                              GatedResend(...)                 combined's threshold held at
+                                                               decision instants, and a re-send
+                                                               where a neighbour's ack is
+                                                               TIMEOUT s overdue and ack_gap
+                                                               >= EPS_R (threshold_force mode)
     periodic:T                Periodic(T)                      broadcast every T seconds
     centralized:SIGMA         Centralized(SIGMA)               Dimarogonas-Johansson (global state)
     always                    Always()                         every decision instant
@@ -67,6 +73,7 @@ from agents.baselines import (
     DecayingTrigger,
     DynamicTrigger,
     EventTrigger,
+    GatedResend,
     Never,
     Periodic,
     Random,
@@ -89,6 +96,7 @@ ANALYTIC_FAMILIES = {
     "combined": (CombinedTrigger, 4),
     "dynamic": (DynamicTrigger, 6),
     "resend": (ResendTrigger, 3),
+    "gated": (GatedResend, 6),
     "periodic": (Periodic, 1),
     "centralized": (Centralized, 1),
     "random": (Random, 1),

@@ -62,7 +62,7 @@ class Residual:
         self.name = base
         self.scale = float(scale)
         self.policy = make_policy(base.split("@")[0])
-        if "threshold" not in self.policy.modes:
+        if not {"threshold", "threshold_force"} & set(self.policy.modes):
             raise InvalidArgumentError(f"residual base {base!r}: needs a threshold-mode rule")
 
     def bind(self, env) -> None:
@@ -298,13 +298,18 @@ class KindBands:
 FORCE_SCALE = 2.0
 
 
-def forced(obs: np.ndarray, layout, timeout: float, a: np.ndarray) -> np.ndarray:
+def _number_or_array(v):
+    return float(v) if np.ndim(v) == 0 else np.asarray(v, dtype=np.float64)
+
+
+def forced(obs: np.ndarray, layout, timeout: float, a: np.ndarray,
+           min_gap: float | None = None) -> np.ndarray:
     """(B, N) bool: the re-sending rule's decision at the decision instant
-    (``agents.baselines.unacked_after``) as +-1, plus ``FORCE_SCALE * tanh(a)``, above 0. With
-    ``a = 0`` it is the rule itself."""
+    (``agents.baselines.unacked_after``, gated by ``min_gap`` when given) as +-1, plus
+    ``FORCE_SCALE * tanh(a)``, above 0. With ``a = 0`` it is the rule itself."""
     from agents.baselines import unacked_after
 
-    base = np.where(unacked_after(obs, layout, timeout), 1.0, -1.0)
+    base = np.where(unacked_after(obs, layout, timeout, min_gap), 1.0, -1.0)
     return base + FORCE_SCALE * np.tanh(a) > 0.0
 
 
@@ -367,7 +372,10 @@ class TorchPolicy(Policy):
         self.preferred_mode = self.mode
         out = 1 if self.mode == "threshold" or checkpoint.get("native_residual") else 2
         force = checkpoint.get("force")
-        self.force_timeout = None if force is None else float(force["timeout"])
+        # A number, or one per agent (a per-degree gated base); no gap: saved before the gate.
+        self.force_timeout = None if force is None else _number_or_array(force["timeout"])
+        gap = None if force is None else force.get("gap")
+        self.force_gap = None if gap is None else _number_or_array(gap)
         self.actor = build_actor(self.obs_dim, checkpoint["hidden"], out)
         self.actor.load_state_dict(checkpoint["actor"])
         self.actor.eval()
@@ -444,7 +452,8 @@ class TorchPolicy(Policy):
                 raise InvalidArgumentError(f"policy {self.name!r}: a threshold_force policy "
                                            "needs a residual base and squashed outputs")
             eps = self.residual.env_action(obs, np.tanh(out[:, 0]).reshape(B, N))
-            push = forced(obs, self.binding.layout, self.force_timeout, out[:, 1].reshape(B, N))
+            push = forced(obs, self.binding.layout, self.force_timeout, out[:, 1].reshape(B, N),
+                          self.force_gap)  # fmt: skip
             return with_force(eps, push)
         a = out[:, 0]
         if not self.deterministic:

@@ -47,10 +47,7 @@ def test_the_untrained_force_policy_is_the_held_resend_rule():
     # the timeout, at decision instants; and a forcing correction changes what it does.
     from agents.baselines import EventTrigger, unacked_after, with_force
     from agents.spec import make_policy
-    from agents.torch_policy import log_columns
-    from navenv.env_core import NCSCore
-    from train.es import MLP, _Population
-    from train.evaluate import run_episodes
+    from train.es import _Population
 
     class Held(EventTrigger):
         modes = ("threshold_force",)
@@ -60,22 +57,40 @@ def test_the_untrained_force_policy_is_the_held_resend_rule():
             return with_force(a, unacked_after(obs, self.binding.layout, 0.15))
 
     def returns(policy, base=None):
-        core = NCSCore(8, autoreset=False, action_mode="threshold_force", **ACKS_ENV)
-        if base is not None:
-            base.bind(core)
-        return run_episodes(policy, core, 900_000)["return_mean"]
+        return _force_returns(policy, ACKS_ENV, base)
 
-    probe = NCSCore(1, action_mode="threshold_force", **ACKS_ENV)
-    D = probe.obs_dim
-    mlp = MLP([D, 8, 2])
-    theta = mlp.init(np.random.default_rng(0))[None]
-    args = (np.zeros(D), np.ones(D), make_policy("event:0.12"), 1.0, 0.1,
-            log_columns(probe.layout), "", 0.15)  # fmt: skip
+    mlp, theta, stats, logs = _untrained_force_mlp(ACKS_ENV)
+    args = (*stats, make_policy("event:0.12"), 1.0, 0.1, logs, "", 0.15)
     start = returns(_Population(mlp, theta, *args), args[2])
     np.testing.assert_array_equal(start, returns(Held(0.12)))
     pushed = theta.copy()
     pushed[0, -1] = 5.0  # the force output's bias: always force
     assert not np.array_equal(returns(_Population(mlp, pushed, *args), args[2]), start)
+
+
+def _force_returns(policy, env, base=None):
+    """Per-episode returns of ``policy`` on 8 validation episodes of a threshold_force core."""
+    from navenv.env_core import NCSCore
+    from train.evaluate import run_episodes
+
+    core = NCSCore(8, autoreset=False, action_mode="threshold_force", **env)
+    if base is not None:
+        base.bind(core)
+    return run_episodes(policy, core, 900_000)["return_mean"]
+
+
+def _untrained_force_mlp(env):
+    """An ES MLP with two outputs for ``env``'s observation, its seeded weights, identity
+    normalisation and the log columns (the untrained policy is its base rule)."""
+    from agents.torch_policy import log_columns
+    from navenv.env_core import NCSCore
+    from train.es import MLP
+
+    probe = NCSCore(1, action_mode="threshold_force", **env)
+    D = probe.obs_dim
+    mlp = MLP([D, 8, 2])
+    return (mlp, mlp.init(np.random.default_rng(0))[None], (np.zeros(D), np.ones(D)),
+            log_columns(probe.layout))  # fmt: skip
 
 
 def test_mappo_trains_saves_and_loads(tmp_path):
@@ -422,3 +437,36 @@ def test_a_native_residual_starts_each_episode_from_its_own_parameters():
     eta = fresh.state.Q[np.arange(fresh.N) * DYN_ROWS + DYN_ETA]  # (N, B)
     np.testing.assert_array_equal(eta, eta0.T)
     assert len(set(np.round(eta0[:, 0], 9))) > 1  # the copies' prices differ
+
+
+GATED_ENV = {**ACKS_ENV, "observe_ack_gap": True}
+
+
+def test_the_untrained_gated_force_policy_is_the_gated_rule_and_its_file_keeps_the_gate(
+        tmp_path):
+    # Output weights 0 over a combined base with --force-timeout and --force-gap: the gated
+    # re-sender (agents.baselines.GatedResend) bit for bit; the trained file re-reads the gate.
+    from agents.spec import make_policy
+    from train.es import ESConfig, _Population, train
+
+    rule = "0.03,0.01,0.5,0.05"
+
+    def returns(policy, base=None):
+        return _force_returns(policy, GATED_ENV, base)
+
+    mlp, theta, stats, logs = _untrained_force_mlp(GATED_ENV)
+    base = make_policy(f"combined:{rule}")
+    args = (*stats, base, 1.0, 0.1, logs, "", 0.15, 0.05)
+    gated = returns(_Population(mlp, theta, *args), base)
+    np.testing.assert_array_equal(gated, returns(make_policy(f"gated:{rule},0.15,0.05")))
+    ungated = returns(_Population(mlp, theta, *args[:-1]), base)
+    assert not np.array_equal(gated, ungated)
+    with pytest.raises(ValueError, match="--force-gap"):
+        train(ESConfig(force_gap=0.05, run_dir=str(tmp_path / "bad")), log=lambda _: None)
+    cfg = ESConfig(generations=2, population=4, episodes=2, eval_every=1, eval_episodes=8,
+                   base=f"combined:{rule}", force_timeout=0.15, force_gap=0.05,
+                   env_kwargs=GATED_ENV, threads=1, run_dir=str(tmp_path / "es"))  # fmt: skip
+    run = train(cfg, log=lambda _: None)
+    log = json.loads((run / "log.json").read_text())
+    res = evaluate([f"torch:{run}"], 8, 900_000, **GATED_ENV)[f"torch:{run}"]
+    assert abs(res["return_mean"] - log["best_validation"]) < 1e-6 * abs(res["return_mean"])

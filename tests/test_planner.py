@@ -403,3 +403,14 @@ def test_the_cli_refuses_channel_options_on_the_ideal_channel(flags, capsys):
     with pytest.raises(SystemExit):
         PL.main(["--episodes", "1", *flags])
     assert f"{flags[0]}: only under --channel" in capsys.readouterr().err
+
+
+def test_a_front_without_native_points_is_refused_with_the_way_out():
+    # The shipped lossy front is all gated re-senders (threshold_force): the planner rolls out
+    # only native rules, and says where a front with native points is.
+    from train.planner import base_for
+
+    gated = {"policy": "gated:0.03,0.01,0.5,0.05,0.2,0.05@threshold_force",
+             "train": {"rate": 2.0, "error": 0.1, "return": -30.0}}  # fmt: skip
+    with pytest.raises(InvalidArgumentError, match=r"no native point.*--front.*git show"):
+        base_for({"curves": {"tuned": [gated]}}, 0.02)

@@ -371,6 +371,8 @@ def _cases() -> dict:
         "agents.baselines.EventTrigger": lambda: _call(_obj("agents.baselines.EventTrigger"), 0.4),
         "agents.baselines.ResendTrigger": lambda: _call(_obj("agents.baselines.ResendTrigger"),
                                                         0.1, 0.2),
+        "agents.baselines.GatedResend": lambda: _call(_obj("agents.baselines.GatedResend"),
+                                                      0.1, 0.5, 0.5, 0.2, 0.2, 0.05),
         "agents.baselines.with_force": lambda: _call(_obj("agents.baselines.with_force"),
                                                      np.zeros((1, 4)), np.zeros((1, 4), bool)),
         "agents.baselines.unacked_after": lambda: _call(

@@ -495,3 +495,18 @@ def test_a_degree_rate_of_0_turns_the_per_degree_search_off(tmp_path):
         "event@native"}
     searched = {json.dumps(r["params"]) for r in rows}
     assert all(json.dumps(p["params"]) in searched for p in off["curves"]["tuned"])
+
+
+def test_a_warm_started_front_file_keeps_the_record_of_its_start(tmp_path):
+    args = ["--horizon", "2", "--spaces", "event@native", "--episodes", "4",
+            "--heldout-episodes", "2", "--workers", "1", "--threads", "1", "--degree-rate", "0",
+            "--rounds-per-parameter", "0.3"]  # fmt: skip
+    first = TU.main([*args, "--json", str(tmp_path / "a.json")])
+    second = TU.main([*args, "--spaces", "decaying@threshold", "--warm-start",
+                      str(tmp_path / "a.json"), "--json", str(tmp_path / "b.json")])
+    assert "warm_start" not in first
+    assert second["warm_start"]["command"] == first["command"]
+    assert second["warm_start"]["training"]["spaces"] == first["training"]["spaces"]
+    assert "event@native" not in second["training"]["spaces"]
+    saved = json.loads((tmp_path / "b.json").read_text())
+    assert saved["warm_start"]["training"] == json.loads(json.dumps(first["training"]))

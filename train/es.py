@@ -84,6 +84,10 @@ class ESConfig:
     #: this many seconds after it was sent (the re-sending rule at decision instants), unless
     #: the MLP's second output overrules it (None: threshold mode, no force).
     force_timeout: float | None = None
+    #: With ``force_timeout``: the base forces only where the agent's output is at least this
+    #: far (inf-norm) from the newest value the silent neighbour acknowledged (the gated rule,
+    #: ``agents.baselines.GatedResend``; the env needs ``observe_ack_gap``). None: no gate.
+    force_gap: float | None = None
     seed: int = 0
     scenario: str = "paper"
     comm_cost: float | None = None
@@ -249,13 +253,14 @@ class _Population(Policy):
     name = "es-population"
 
     def __init__(self, mlp: MLP, theta: np.ndarray, mean, var, base, scale: float, mid: float,
-                 logs=(), oracle: str = "", force_timeout: float | None = None):  # fmt: skip
+                 logs=(), oracle: str = "", force_timeout: float | None = None,
+                 force_gap: float | None = None):  # fmt: skip
         self.mlp, self.theta = mlp, theta
         self.mean, self.var, self.logs = mean, var, list(logs)
         self.base, self.scale, self.mid = base, scale, mid
         self.oracle = oracle
         self.needs_state = bool(oracle)
-        self.force_timeout = force_timeout
+        self.force_timeout, self.force_gap = force_timeout, force_gap
         from agents.torch_policy import KindBands, NativeResidual
 
         self.native = isinstance(base, NativeResidual | KindBands)
@@ -292,7 +297,8 @@ class _Population(Policy):
         action = b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
         if self.force_timeout is None:
             return action
-        return with_force(action, forced(obs, b.layout, self.force_timeout, out[..., 1]))
+        return with_force(action, forced(obs, b.layout, self.force_timeout, out[..., 1],
+                                         self.force_gap))  # fmt: skip
 
 
 def _outputs(cfg: ESConfig) -> int:
@@ -349,11 +355,15 @@ def _record_obs(cfg: ESConfig, core, base, seed: int, obs_seen: list) -> None:
                 a = np.zeros(obs.shape[:2], dtype=np.float32)
             if cfg.force_timeout is None:
                 return a
-            return with_force(a, unacked_after(obs, b.layout, cfg.force_timeout))
+            return with_force(a, unacked_after(obs, b.layout, cfg.force_timeout, cfg.force_gap))
 
     if base is not None and not cfg.native:
         base.bind(core)
     run_episodes(Recorder(), core, seed)
+
+
+def _number_or_list(v):
+    return float(v) if np.ndim(v) == 0 else [float(x) for x in np.ravel(v)]
 
 
 def train(cfg: ESConfig, *, log=None) -> Path:
@@ -375,6 +385,17 @@ def train(cfg: ESConfig, *, log=None) -> Path:
     if cfg.native and (not cfg.base or cfg.force_timeout is not None or cfg.oracle):
         raise ValueError("--native: needs --base (the rule the env runs), and takes neither "
                          "--force-timeout nor --oracle")
+    if cfg.force_gap is not None and cfg.force_timeout is None:
+        raise ValueError("--force-gap: gates the re-sends of --force-timeout; give both")
+    if cfg.base and cfg.base.split(":")[0].strip().lower() == "gated" and not cfg.native:
+        # The gated rule as the base: its threshold and its re-sends (one value per agent
+        # where its parameters are per degree class).
+        if cfg.force_timeout is not None or cfg.force_gap is not None:
+            raise ValueError("--base gated:...: the gated rule brings its own re-sends; leave "
+                             "out --force-timeout and --force-gap")
+        gated = make_policy(cfg.base.split("@")[0])
+        cfg = dataclasses.replace(cfg, force_timeout=_number_or_list(gated.timeout),
+                                  force_gap=_number_or_list(gated.eps_r))
     run = Path(cfg.run_dir)
     run.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(cfg.seed)
@@ -410,7 +431,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         """The mean validation return, or under ``episode-rank`` the mean relative gain over
         the starting policy per episode (every price weighs the same here too)."""
         pop = _Population(mlp, th[None], mean, var, vbase, cfg.scale, mid, logs, cfg.oracle,
-                          cfg.force_timeout)  # fmt: skip
+                          cfg.force_timeout, cfg.force_gap)  # fmt: skip
         ret = vcores.returns(pop, vseeds)[0]
         if cfg.fitness == "return":
             return float(ret.mean())
@@ -435,7 +456,7 @@ def train(cfg: ESConfig, *, log=None) -> Path:
         if seeds[-1] >= VALIDATION_SEED:
             raise ValueError("too many generations for the training seed range")
         pop = _Population(mlp, theta[None] + cfg.sigma * noise, mean, var, base, cfg.scale, mid,
-                          logs, cfg.oracle, cfg.force_timeout)  # fmt: skip
+                          logs, cfg.oracle, cfg.force_timeout, cfg.force_gap)  # fmt: skip
         rets = cores.returns(pop, seeds)  # (P, K): the same episodes for all
         fit = _fitness(rets, cfg.fitness)
         ret = rets.mean(axis=1)
@@ -522,7 +543,8 @@ def _save(run: Path, cfg: ESConfig, mlp: MLP, theta: np.ndarray, mean, var, D: i
         else None,
         "native_residual": {"base": cfg.base, "scale": cfg.scale} if cfg.native else None,
         "midpoint_scale": None if cfg.base else cfg.scale,
-        "force": None if cfg.force_timeout is None else {"timeout": cfg.force_timeout},
+        "force": None if cfg.force_timeout is None else {"timeout": cfg.force_timeout,
+                                                         "gap": cfg.force_gap},
         "config": dataclasses.asdict(cfg),
     }  # fmt: skip
     buf = io.BytesIO()
@@ -538,7 +560,8 @@ _HELP = {
     "learning_rate": "Adam step on the weights",
     "hidden": "hidden layer widths of the MLP",
     "base": "threshold-mode analytic rule the MLP corrects, e.g. decaying:0.014,0.33,0.57 "
-            "(none: the MLP sets log eps itself)",
+            "(none: the MLP sets log eps itself); a gated:... rule brings its re-sends too "
+            "(threshold_force mode, as --force-timeout and --force-gap)",
     "native": "run --base natively (the env checks its threshold at every substep, as the "
               "tuned front's @native points) and let the MLP scale its threshold level per "
               "agent and decision, instead of setting a threshold held between decisions",
@@ -559,6 +582,9 @@ _HELP = {
     "force_timeout": "threshold_force mode (a channel with acks, observe_acks): force a "
                      "broadcast where the latest value is unacknowledged this many seconds "
                      "after it was sent, unless the MLP's second output overrules it",
+    "force_gap": "with --force-timeout: force only where the agent's output is at least this "
+                 "far from the newest value the neighbour acknowledged (the gated rule, "
+                 "gated:...; env_kwargs observe_ack_gap)",
     "seed": "seed of the weights and perturbations",
     "scenario": "scenario name",
     "comm_cost": "price of a broadcast (env default)",

@@ -363,9 +363,12 @@ def evaluate(policies, episodes: int = 100, seed: int = EVAL_SEED, *, sweeps=(),
             key = ("native", pol.name)
             kw = pol.native_env_kwargs(env_kwargs)
         else:
-            key, kw = mode, {"action_mode": mode}
+            # A rule that reads optional fields (``GatedResend.ENV_KWARGS``) gets them.
+            kw = {"action_mode": mode, **getattr(pol, "ENV_KWARGS", {})}
+            key = tuple(sorted(kw.items()))
         if key not in cores:
-            cores[key] = NCSCore(episodes, autoreset=False, threads=threads, **kw, **env_kwargs)
+            cores[key] = NCSCore(episodes, autoreset=False, threads=threads,
+                                 **{**env_kwargs, **kw})  # fmt: skip
         return cores[key]
 
     # Check every binding before the long run starts.
@@ -873,7 +876,7 @@ def env_kwargs_from_args(args) -> dict:
     keys = [k for k, _ in _SCENARIO_FLAGS] + [
         "decision_period", "horizon", "comm_cost", "error_weight", "eps_min", "eps_max",
         "substep", "channel", "observe_comm_cost", "observe_age", "observe_real",
-        "observe_acks"]  # fmt: skip
+        "observe_acks", "observe_ack_gap"]  # fmt: skip
     return env_settings(args.scenario, names=flags, **{k: getattr(args, k) for k in keys})
 
 
@@ -940,6 +943,9 @@ def add_env_arguments(ap: argparse.ArgumentParser):
                    help="which neighbours acknowledged the agent's latest value (a channel "
                    "with acks, e.g. delay:0.05+bernoulli:0.3+acks; policies trained with "
                    "observe_acks)")
+    g.add_argument("--observe-ack-gap", action="store_true", default=None,
+                   help="the agent's output minus its newest value each neighbour acknowledged "
+                   "(a channel with acks; policies trained with observe_ack_gap)")
     return g
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agents.base import Policy
+from agents.baselines import GatedResend, unacked_after, with_force
 from navenv import triggers as T
 from navenv.env_core import NCSCore
 from navenv.errors import InvalidArgumentError
@@ -73,6 +74,8 @@ class Family:
     scale: int = 0
     #: The rule reads acknowledgements: a space only under a channel with acks.
     needs_acks: bool = False
+    #: Env settings the rule's mode needs, as (key, value) pairs (``GatedResend.ENV_KWARGS``).
+    env: tuple = ()
 
     @property
     def label(self) -> str:
@@ -165,6 +168,14 @@ FAMILIES: dict[str, Family] = {f.label: f for f in (
     Family("decaying", "threshold", (_HELD_C0, _C1, _ALPHA)),
     Family("state", "threshold", (replace(_HELD_C0, name="eps0"), _SIGMA)),
     Family("combined", "threshold", (_HELD_C0, _C1, _ALPHA, _SIGMA)),
+    # The combined threshold held, and a re-send where an ack is overdue and the agent has
+    # moved eps_r from the value last acknowledged (agents.baselines.GatedResend). A timeout
+    # of the horizon, or a gap of 10 (twice the initial states' range), never re-sends: the
+    # rule's own limit, combined@threshold.
+    Family("gated", "threshold_force", (
+        _HELD_C0, _C1, _ALPHA, _SIGMA, Dim("timeout", 0.02, 10.0, hi_hard=True),
+        Dim("eps_r", 1e-4, 10.0, hi_hard=True),
+    ), needs_acks=True, env=tuple(GatedResend.ENV_KWARGS.items())),
 )}  # fmt: skip
 
 
@@ -267,14 +278,15 @@ class _Batch(Policy):
     def __init__(self, family: Family, params: np.ndarray) -> None:
         self.family = family
         self.params = params  # (B, N, k)
-        self.modes = ("broadcast",) if family.mode == "native" else ("threshold",)
-        if family.mode == "threshold":
+        self.modes = ("broadcast",) if family.mode == "native" else (family.mode,)
+        if family.mode != "native":
             k = params.shape[-1]
             z = np.zeros(params.shape[:-1])
             cols = {
                 "decaying": lambda p: (p[..., 0], p[..., 1], p[..., 2], z),
                 "state": lambda p: (p[..., 0], z, z, p[..., 1]),
                 "combined": lambda p: (p[..., 0], p[..., 1], p[..., 2], p[..., 3]),
+                "gated": lambda p: (p[..., 0], p[..., 1], p[..., 2], p[..., 3]),
             }[family.name]
             self._rule = cols(params)
             if k != len(family.dims):
@@ -294,7 +306,11 @@ class _Batch(Policy):
         c0, c1, alpha, sigma = self._rule
         t = b.time(obs)[:, None]
         eps = T.combined_threshold(t, b.lap_hat_inf(obs), c0, c1, alpha, sigma)
-        return b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
+        action = b.action_from_eps(np.clip(eps, b.eps_min, b.eps_max))
+        if self.family.mode != "threshold_force":
+            return action
+        p = self.params  # (B, N, k): the gated rule's timeout and eps_r
+        return with_force(action, unacked_after(obs, b.layout, p[..., 4], p[..., 5]))
 
 
 class BatchEvaluator:
@@ -330,9 +346,9 @@ class BatchEvaluator:
                 mid = Space(family, self.N).decode(np.full((1, len(family.dims)), 0.5))[0]
                 kw = {"action_mode": "broadcast", "trigger": family.trigger(mid)}
             else:
-                kw = {"action_mode": "threshold"}
-            core = NCSCore(P * len(self.seeds), autoreset=False, threads=self.threads, **kw,
-                           **self.env_kwargs)  # fmt: skip
+                kw = {"action_mode": family.mode, **dict(family.env)}
+            core = NCSCore(P * len(self.seeds), autoreset=False, threads=self.threads,
+                           **{**self.env_kwargs, **kw})  # fmt: skip
             self._cores = {k: v for k, v in self._cores.items() if k[0] != family.label}
             self._cores[key] = core
         return core

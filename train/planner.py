@@ -492,7 +492,11 @@ def base_for(data: dict, lam: float) -> dict:
     """The tuned front's native point with the lowest training ``error + lam * rate``."""
     pts = [e for e in data["curves"]["tuned"] if e["policy"].endswith("@native")]
     if not pts:
-        raise InvalidArgumentError("planner: the front file has no native point to roll out")
+        raise InvalidArgumentError(
+            "planner: the front file has no native point to roll out (the shipped lossy "
+            "channel's envelope is the gated re-sender, held at decision instants); give "
+            "--front a front with native points, e.g. the one before it: git show "
+            "1b85111:train/fronts/paper_channel.json > native.json")
     return min(pts, key=lambda e: e["train"]["error"] + lam * e["train"]["rate"])
 
 

@@ -895,7 +895,8 @@ def main(argv=None) -> dict:
     else:
         mapper = ProcessMap(args.workers, cost=job_cost)
         job_threads = args.threads if mapper.workers == 1 else 1
-    warm = load_front(args.warm_start, env_kwargs)["curves"]["tuned"] if args.warm_start else ()
+    warm_data = load_front(args.warm_start, env_kwargs) if args.warm_start else None
+    warm = warm_data["curves"]["tuned"] if warm_data else ()
     try:
         tuned = tune(env_kwargs, spaces=args.spaces, episodes=args.episodes, seed=args.seed,
                      rounds_per_parameter=args.rounds_per_parameter,
@@ -920,6 +921,10 @@ def main(argv=None) -> dict:
     data["seconds_total"] = time.perf_counter() - t0
     data["command"] = "python -m train.tune " + " ".join(argv if argv is not None else
                                                          sys.argv[1:])  # fmt: skip
+    if warm_data:
+        # The warm start's points keep their own search's record (a chain, one per warm start).
+        data["warm_start"] = {k: warm_data[k] for k in ("command", "training", "warm_start")
+                              if k in warm_data}  # fmt: skip
     print(format_front(data))
     if "convergence" in data:
         print("\n" + convergence_line(data["convergence"]))
