@@ -180,8 +180,7 @@ def unacked_after(obs: np.ndarray, layout, timeout, min_gap=None) -> np.ndarray:
                               f"with {flags} and a channel with acks")  # fmt: skip
     missing = (obs[..., layout["acked"]] < 0.5) & (obs[..., layout["neighbour_mask"]] > 0.5)
     if min_gap is not None:
-        B, N, D = missing.shape
-        gap = np.abs(obs[..., layout["ack_gap"]]).reshape(B, N, D, -1).max(axis=-1)
+        gap = np.abs(obs[..., layout["ack_gap"]]).reshape(*missing.shape, -1).max(axis=-1)
         missing &= gap >= np.asarray(min_gap, dtype=np.float64)[..., None]
     since = obs[..., layout["time_since_broadcast"]][..., 0]
     return missing.any(axis=-1) & (since >= np.asarray(timeout) - 1e-6)

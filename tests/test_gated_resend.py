@@ -48,6 +48,8 @@ def test_the_gate_counts_only_the_neighbours_far_from_their_acknowledged_value()
     # Per-agent timeouts and gaps.
     assert unacked_after(obs, L, np.array([0.5, 0.2, 0.2, 0.05]),
                          np.array([0.1, 0.001, 0.1, 0.5])).tolist() == [[False, True, False, False]]
+    # One copy's (N, size) observation reads the same.
+    assert unacked_after(obs[0], L, 0.2, 0.1).tolist() == [True, False, False, False]
     with pytest.raises(PolicyModeError, match="observe_ack_gap"):
         bare = NCSCore(1, action_mode="threshold_force", channel=ACKS, observe_acks=True)
         unacked_after(np.zeros((1, 4, bare.layout.size)), bare.layout, 0.2, 0.1)

@@ -463,6 +463,9 @@ def test_the_untrained_gated_force_policy_is_the_gated_rule_and_its_file_keeps_t
     assert not np.array_equal(gated, ungated)
     with pytest.raises(ValueError, match="--force-gap"):
         train(ESConfig(force_gap=0.05, run_dir=str(tmp_path / "bad")), log=lambda _: None)
+    with pytest.raises(ValueError, match="observe_ack_gap"):
+        train(ESConfig(base=f"gated:{rule},0.15,0.05", env_kwargs=ACKS_ENV,
+                       run_dir=str(tmp_path / "bad")), log=lambda _: None)  # fmt: skip
     cfg = ESConfig(generations=2, population=4, episodes=2, eval_every=1, eval_episodes=8,
                    base=f"combined:{rule}", force_timeout=0.15, force_gap=0.05,
                    env_kwargs=GATED_ENV, threads=1, run_dir=str(tmp_path / "es"))  # fmt: skip

@@ -507,6 +507,13 @@ def test_a_warm_started_front_file_keeps_the_record_of_its_start(tmp_path):
     assert "warm_start" not in first
     assert second["warm_start"]["command"] == first["command"]
     assert second["warm_start"]["training"]["spaces"] == first["training"]["spaces"]
-    assert "event@native" not in second["training"]["spaces"]
+    # The space not searched again keeps its points: validated with the new ones, in the
+    # families and, where no new point beats them, on the front.
+    carried = second["training"]["spaces"]["carried"]
+    assert carried == {"points": len(first["curves"]["tuned"]), "spaces": ["event@native"]}
+    assert len(second["families"]["event@native"]) > 0
+    old = {(e["policy"], e["heldout"]["broadcast_rate"]) for e in first["curves"]["tuned"]}
+    kept = [e for e in second["curves"]["tuned"] if e["space"] == "event@native"]
+    assert kept and {(e["policy"], e["heldout"]["broadcast_rate"]) for e in kept} <= old
     saved = json.loads((tmp_path / "b.json").read_text())
     assert saved["warm_start"]["training"] == json.loads(json.dumps(first["training"]))

@@ -387,7 +387,11 @@ def train(cfg: ESConfig, *, log=None) -> Path:
                          "--force-timeout nor --oracle")
     if cfg.force_gap is not None and cfg.force_timeout is None:
         raise ValueError("--force-gap: gates the re-sends of --force-timeout; give both")
-    if cfg.base and cfg.base.split(":")[0].strip().lower() == "gated" and not cfg.native:
+    gated_base = bool(cfg.base) and cfg.base.split(":")[0].strip().lower() == "gated"
+    if (cfg.force_gap is not None or gated_base) and not cfg.env_kwargs.get("observe_ack_gap"):
+        raise ValueError("--force-gap and a gated base read the ack_gap field: add "
+                         "\"observe_ack_gap\": true (and \"observe_acks\": true) to --env-kwargs")
+    if gated_base and not cfg.native:
         # The gated rule as the base: its threshold and its re-sends (one value per agent
         # where its parameters are per degree class).
         if cfg.force_timeout is not None or cfg.force_gap is not None:

@@ -493,9 +493,9 @@ def base_for(data: dict, lam: float) -> dict:
     pts = [e for e in data["curves"]["tuned"] if e["policy"].endswith("@native")]
     if not pts:
         raise InvalidArgumentError(
-            "planner: the front file has no native point to roll out (the shipped lossy "
-            "channel's envelope is the gated re-sender, held at decision instants); give "
-            "--front a front with native points, e.g. the one before it: git show "
+            "planner: the front file has no native point to roll out (its rules are all "
+            "held at decision instants, such as the gated re-sender); give --front a front "
+            "with native points, e.g. the lossy front before the gated rule: git show "
             "1b85111:train/fronts/paper_channel.json > native.json")
     return min(pts, key=lambda e: e["train"]["error"] + lam * e["train"]["rate"])
 

@@ -257,11 +257,12 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     ``train.ray_map.RayMap`` for Ray Tune trials. Every job is seeded, so the result does not
     depend on the mapper.
 
-    ``warm_start``: entries of a front file's tuned curve (``space``, ``params``). They join
-    their spaces' starting points (the per-degree space of each is searched too), and like the
-    old grids they are always validated, so the new front is nowhere above theirs on the
-    validation episodes: a wider box or another budget cannot lose what an earlier search
-    found.
+    ``warm_start``: entries of a front file's tuned curve (``space``, ``params``, ``train``).
+    They join their spaces' starting points (the per-degree space of each is searched too);
+    those of spaces this run does not search join the validation as they are (``info`` counts
+    them under ``carried``). Like the old grids they are always validated, so the new front is
+    nowhere above theirs on the validation episodes: a wider box, another budget or a search
+    of one new space cannot lose what an earlier search found.
 
     ``race_episodes``: each round's children are evaluated on that many of the ``episodes``
     first, and on the rest only when near the envelope (``train.search.Race``); 0 evaluates
@@ -354,9 +355,11 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
     points_evaluated = sum(inf["points"] for inf in info.values())
     all_points = [p for res, _ in results.values() for p in res.points]
     vseeds = list(range(seed + episodes, seed + episodes + validation_episodes))
-    sets = {"full": [p for res, _ in results.values() for p in res.points]}
+    # The warm start's points of spaces not searched now join the validation as they are.
+    carried = _carried(warm_start, results, N, probe.network)
+    sets = {"full": [p for res, _ in results.values() for p in res.points] + carried}
     if check_convergence:
-        sets["half"] = [p for res, R in results.values() for p in _until(res, R)]
+        sets["half"] = [p for res, R in results.values() for p in _until(res, R)] + carried
     if vseeds:
         t0 = time.perf_counter()
         picked = {k: _candidates(pts) for k, pts in sets.items()}
@@ -372,7 +375,9 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
         if progress is not None:
             progress(f"validation: {len(cands)} candidates x {len(vseeds)} episodes in "
                      f"{info['validation']['seconds']:.0f} s")  # fmt: skip
-    labels = list(results)
+    labels = list(dict.fromkeys([*results, *(p.label for p in carried)]))
+    if carried:
+        info["carried"] = {"points": len(carried), "spaces": sorted({p.label for p in carried})}
     out = {
         "points": all_points, "front": thin(front(sets["full"])),
         "families": {lab: front([p for p in sets["full"] if p.label == lab]) for lab in labels},
@@ -387,6 +392,25 @@ def tune(env_kwargs: dict, *, spaces=None, episodes: int = 48, seed: int = TUNE_
         out["convergence"] = fresh_convergence(env_kwargs, thin(front(sets["half"])),
                                                thin(front(sets["full"])),
                                                range(first, first + fresh), threads, mapper)
+    return out
+
+
+def _carried(warm_start, results: dict, N: int, network) -> list[Point]:
+    """The warm-start entries of spaces that this run did not search, as starting points
+    (their search numbers stand in until validation, which every starting point gets): a
+    search of one space keeps the other spaces' points of the front it starts from."""
+    out = []
+    for e in warm_start:
+        label = e["space"]
+        if label in results:
+            continue  # searched: a starting point of its space already
+        base = label.removesuffix("/degree")
+        classes = degree_classes(network) if label.endswith("/degree") else None
+        params = np.asarray(e["params"], dtype=np.float64)
+        train = e["train"]
+        out.append(Point(label, Space(FAMILIES[base], N, classes).encode(params[None])[0],
+                         params, float(train["rate"]), float(train["error"]),
+                         float(train["return"]), INIT_ROUND))  # fmt: skip
     return out
 
 
