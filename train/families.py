@@ -282,12 +282,12 @@ class _Batch(Policy):
         if family.mode != "native":
             k = params.shape[-1]
             z = np.zeros(params.shape[:-1])
+            # The gated rule's first four parameters are the combined threshold's.
             cols = {
                 "decaying": lambda p: (p[..., 0], p[..., 1], p[..., 2], z),
                 "state": lambda p: (p[..., 0], z, z, p[..., 1]),
                 "combined": lambda p: (p[..., 0], p[..., 1], p[..., 2], p[..., 3]),
-                "gated": lambda p: (p[..., 0], p[..., 1], p[..., 2], p[..., 3]),
-            }[family.name]
+            }["combined" if family.name == "gated" else family.name]
             self._rule = cols(params)
             if k != len(family.dims):
                 raise InvalidArgumentError(f"{family.label}: expected {len(family.dims)} "
